@@ -1,0 +1,1 @@
+"""jaxplan: planning with generative models under uncertainty, in JAX."""

@@ -1,0 +1,1 @@
+"""jaxplan.nets."""
