@@ -1,0 +1,166 @@
+"""Batched rollouts: B episodes for T steps in one jitted `lax.scan`, episodes sharded over devices.
+
+A policy is a pair of pure functions over the whole batch (so a planner can decide per batch
+which episodes need a new plan):
+
+- ``init(params, obs [B, obs_dim], rng [B]) -> policy_state``
+- ``step(params, policy_state, obs [B, obs_dim], active [B] bool, rng [B]) -> (actions [B, A], policy_state)``
+
+``rng`` holds one key per episode, so what an episode draws does not depend on which other
+episodes share its batch (or its device). ``active`` is False for episodes that already ended.
+``params`` are replicated on every device; ``policy_state`` leaves are batch-leading.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from brax.envs.base import Env, State
+
+
+class Policy(NamedTuple):
+    """A batch policy: `init` builds its per-episode state, `step` acts."""
+
+    init: Callable[..., Any]
+    step: Callable[..., tuple[jax.Array, Any]]
+
+
+class RolloutResult(NamedTuple):
+    """Per-episode outcome of a rollout; `trajectory` is time-major when kept."""
+
+    returns: jax.Array  # [B] sum of rewards until the episode ended
+    lengths: jax.Array  # [B] env steps until the episode ended
+    terminated: jax.Array  # [B] 1 if the episode ended by the task's termination
+    truncated: jax.Array  # [B] 1 if it ended by the time limit
+    policy_state: Any  # the policy's final state
+    trajectory: dict[str, jax.Array] | None  # observations/actions/rewards/active: [T, B, ...]
+
+
+def per_episode_policy(fn: Callable[[Any, jax.Array, jax.Array], jax.Array]) -> Policy:
+    """Make a batch `Policy` from `fn(params, obs [obs_dim], rng) -> action`, vmapped over episodes."""
+
+    def init(params, obs, rng):
+        return ()
+
+    def step(params, state, obs, active, rng):
+        return jax.vmap(fn, in_axes=(None, 0, 0))(params, obs, rng), state
+
+    return Policy(init, step)
+
+
+def _tree_where(pred: jax.Array, a, b):
+    """Per-episode select between two batch-leading pytrees."""
+
+    def sel(x, y):
+        p = pred.reshape(pred.shape + (1,) * (x.ndim - pred.ndim))
+        return jnp.where(p, x, y)
+
+    return jax.tree.map(sel, a, b)
+
+
+def _scan_rollout(env: Env, policy: Policy, num_steps: int, keep_trajectory: bool):
+    """The jittable body: (params, env_state [B], policy_state, keys [B]) -> RolloutResult."""
+    vstep = jax.vmap(env.step)
+
+    def run(params, env_state: State, keys: jax.Array):
+        keys, init_keys = _split_each(keys)
+        policy_state = policy.init(params, env_state.obs, init_keys)
+        b = env_state.obs.shape[0]
+        zeros = jnp.zeros((b,), jnp.float32)
+        carry0 = (env_state, policy_state, keys, jnp.ones((b,), bool), zeros, jnp.zeros((b,), jnp.int32))
+
+        def body(carry, _):
+            state, pstate, keys, active, ret, length = carry
+            keys, step_keys = _split_each(keys)
+            actions, pstate = policy.step(params, pstate, state.obs, active, step_keys)
+            nstate = vstep(state, actions)
+            reward = jnp.where(active, nstate.reward, 0.0)
+            out = None
+            if keep_trajectory:
+                out = {"observations": state.obs, "actions": actions, "rewards": reward, "active": active}
+            # A finished episode stays frozen at its last state and collects nothing more.
+            nstate = _tree_where(active, nstate, state)
+            ret = ret + reward
+            length = length + active.astype(jnp.int32)
+            active = active & (nstate.done == 0)
+            return (nstate, pstate, keys, active, ret, length), out
+
+        (state, pstate, _, _, ret, length), traj = jax.lax.scan(body, carry0, None, length=num_steps)
+        return RolloutResult(ret, length, state.info["terminated"], state.info["truncated"], pstate, traj)
+
+    return run
+
+
+def _split_each(keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Split every per-episode key in two."""
+    pair = jax.vmap(jax.random.split)(keys)
+    return pair[:, 0], pair[:, 1]
+
+
+def make_rollout(
+    env: Env,
+    policy: Policy,
+    num_steps: int,
+    *,
+    keep_trajectory: bool = False,
+    devices: list | None = None,
+):
+    """Build `run(rng, batch_size, params=None, init_state=None) -> RolloutResult`.
+
+    The B episodes run in one jitted `lax.scan` over `num_steps` env steps (vmapped over
+    episodes). After an episode ends it is masked: no more reward, steps or state changes,
+    as D4RL's evaluation counts it. With several devices (all local ones by default) the
+    episode axis is sharded across them (a 1-D `Mesh` named "episodes"); B is padded up to a
+    multiple of the device count and the padding dropped from the result, so the numbers equal
+    the one-device run's.
+
+    Args:
+      env: a brax-style functional environment (e.g. `jaxplan.envs.make("hopper")`).
+      policy: a batch `Policy` (see module docstring) or `per_episode_policy(fn)`.
+      num_steps: T, env steps to run.
+      keep_trajectory: also return time-major observations, actions, rewards, active masks.
+      devices: devices to shard episodes over; default `jax.local_devices()`.
+    """
+    if num_steps < 1:
+        raise ValueError(f"num_steps must be >= 1, got {num_steps}")
+    devices = list(devices) if devices is not None else jax.local_devices()
+    mesh = Mesh(np.array(devices), ("episodes",))
+    batch_sharding = NamedSharding(mesh, PartitionSpec("episodes"))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    body = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory))
+    reset = jax.jit(jax.vmap(env.reset))
+
+    def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None) -> RolloutResult:
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        n = len(devices)
+        padded = -(-batch_size // n) * n
+        reset_key, run_key = jax.random.split(rng)
+        keys = jax.random.split(run_key, batch_size)
+        if init_state is None:
+            init_state = reset(jax.random.split(reset_key, batch_size))
+        elif init_state.obs.shape[0] != batch_size:
+            raise ValueError(f"init_state holds {init_state.obs.shape[0]} episodes, batch_size is {batch_size}")
+        pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - batch_size, axis=0)]) if padded > batch_size else x
+        keys, init_state = jax.tree.map(pad, (keys, init_state))
+        if n > 1:
+            keys, init_state = jax.device_put((keys, init_state), batch_sharding)
+            params = jax.device_put(params, replicated)
+        result = body(params, init_state, keys)
+        if padded > batch_size:
+            cut = lambda x: x[:batch_size]
+            traj = None if result.trajectory is None else jax.tree.map(lambda x: x[:, :batch_size], result.trajectory)
+            result = RolloutResult(*(jax.tree.map(cut, f) for f in result[:5]), traj)
+        return result
+
+    return run
+
+
+def rollout(env: Env, policy: Policy, rng: jax.Array, batch_size: int, num_steps: int, params: Any = None, **kw) -> RolloutResult:
+    """One-shot convenience around `make_rollout` (compiles every call: prefer `make_rollout`)."""
+    return make_rollout(env, policy, num_steps, **kw)(rng, batch_size, params)
