@@ -6,7 +6,7 @@ from typing import Callable
 
 from jaxplan.envs.hopper import Hopper
 from jaxplan.envs.locomotion import LocomotionConfig, LocomotionEnv, gymnasium_asset
-from jaxplan.envs.rollout import RolloutResult, make_rollout, per_episode_policy, rollout
+from jaxplan.envs.rollout import Policy, RolloutResult, make_rollout, per_episode_policy, rollout
 from jaxplan.envs.scores import REF_MAX_SCORE, REF_MIN_SCORE, normalized_score
 from jaxplan.envs.walker2d import Walker2d
 
@@ -37,6 +37,7 @@ __all__ = [
     "Hopper",
     "LocomotionConfig",
     "LocomotionEnv",
+    "Policy",
     "RolloutResult",
     "Walker2d",
     "gymnasium_asset",

@@ -1,0 +1,87 @@
+"""Environment API: registry, sizes, reset, reset_to, bad actions, scores."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxplan.envs as envs
+
+
+def test_make_unknown_name_lists_valid_names():
+    with pytest.raises(ValueError, match=r"hopper.*walker2d"):
+        envs.make("cheetah")
+
+
+@pytest.mark.parametrize("name,obs,act,nq,nv", [("hopper", 11, 3, 6, 6), ("walker2d", 17, 6, 9, 9)])
+def test_sizes_and_model_options(name, obs, act, nq, nv):
+    env = envs.make(name)
+    assert (env.observation_size, env.action_size, env.nq, env.nv) == (obs, act, nq, nv)
+    assert envs.OBSERVATION_SIZES[name] == obs and envs.ACTION_SIZES[name] == act
+    # The XML's own options are kept: RK4, 2 ms timestep, frame skip 4.
+    import mujoco
+
+    assert env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert env.dt == pytest.approx(0.008)
+    assert "v5" not in env.config.xml_file
+
+
+def test_reset_noise_and_reset_to(env_fns):
+    fns = env_fns("hopper")
+    env = fns.env
+    states = [fns.reset(jax.random.PRNGKey(i)) for i in range(4)]
+    qpos = np.stack([np.asarray(s.pipeline_state.qpos) for s in states])
+    dev = qpos - np.asarray(env.mj_model.qpos0)
+    assert np.all(np.abs(dev) <= 5e-3 + 1e-7) and np.abs(dev).max() > 1e-4
+    assert not np.allclose(qpos[0], qpos[1])
+    s = states[0]
+    assert int(s.info["step_count"]) == 0 and float(s.done) == 0.0
+    qp, qv = np.linspace(0, 0.1, env.nq), np.linspace(-20, 20, env.nv)
+    qp[1] = 1.25
+    s2 = fns.reset_to(qp, qv)
+    np.testing.assert_allclose(np.asarray(s2.pipeline_state.qpos), qp, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(s2.obs), np.concatenate([qp[1:], np.clip(qv, -10, 10)]), atol=1e-6)
+    assert int(s2.info["step_count"]) == 0
+
+
+def test_reset_to_wrong_shape(env_fns):
+    env = env_fns("hopper").env
+    with pytest.raises(ValueError, match=r"qpos of shape \(6,\)"):
+        env.reset_to(np.zeros(5), np.zeros(6))
+
+
+def test_wrong_action_shape_names_expected_shape(env_fns):
+    fns = env_fns("hopper")
+    s = fns.reset(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"\(3,\)"):
+        fns.step(s, jnp.zeros(6))
+
+
+def test_nan_action_terminates_without_corrupting_state(env_fns):
+    fns = env_fns("hopper")
+    s = fns.reset(jax.random.PRNGKey(0))
+    s1 = fns.step(s, jnp.array([0.1, jnp.nan, 0.0]))
+    assert float(s1.done) == 1.0 and float(s1.info["terminated"]) == 1.0
+    assert float(s1.metrics["nonfinite_action"]) == 1.0
+    assert float(s1.reward) == 0.0
+    for leaf in (s1.obs, s1.pipeline_state.qpos, s1.pipeline_state.qvel):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    np.testing.assert_array_equal(np.asarray(s1.pipeline_state.qpos), np.asarray(s.pipeline_state.qpos))
+
+
+def test_step_counter_and_reward_terms(env_fns):
+    fns = env_fns("hopper")
+    s = fns.reset(jax.random.PRNGKey(3))
+    a = jnp.array([0.5, -0.5, 0.25])
+    s1 = fns.step(s, a)
+    assert int(s1.info["step_count"]) == 1
+    x0, x1 = float(s.pipeline_state.qpos[0]), float(s1.pipeline_state.qpos[0])
+    expected = (x1 - x0) / 0.008 + 1.0 - 1e-3 * float(jnp.sum(a**2))
+    assert float(s1.reward) == pytest.approx(expected, abs=1e-4)
+
+
+def test_normalized_score():
+    np.testing.assert_allclose(envs.normalized_score("hopper", [-20.272305, 3234.3]), [0.0, 100.0])
+    np.testing.assert_allclose(envs.normalized_score("walker2d", 1.629008 + 0.5 * (4592.3 - 1.629008)), 50.0)
+    with pytest.raises(ValueError, match="hopper"):
+        envs.normalized_score("ant", 1.0)

@@ -1,0 +1,124 @@
+"""Batched rollouts: masking after termination, time limit, agreement with a step-by-step loop, sharding."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxplan.envs as envs
+
+T = 70
+LIMIT = 50
+
+
+def _mixed_policy(action_size):
+    """Episodes with params['wild'] set act at random (and fall); the others hold still with PD."""
+
+    def init(params, obs, rng):
+        return jnp.zeros(obs.shape[0], jnp.int32)
+
+    def step(params, count, obs, active, rng):
+        nu = action_size
+        pd = jnp.clip(-obs[:, 2 : 2 + nu] - 0.1 * obs[:, -nu:] - obs[:, 1:2], -1, 1)
+        wild = jax.vmap(lambda k: jax.random.uniform(k, (nu,), minval=-1, maxval=1))(rng)
+        act = jnp.where(params["wild"][:, None], wild, pd)
+        return act, count + active.astype(jnp.int32)
+
+    return envs.Policy(init, step)
+
+
+@pytest.fixture(scope="module")
+def hopper_run():
+    env = envs.make("hopper", episode_length=LIMIT)
+    run = envs.make_rollout(env, _mixed_policy(env.action_size), T, keep_trajectory=True)
+    params = {"wild": jnp.array([True, False, True, False])}
+    return env, run(jax.random.PRNGKey(0), 4, params)
+
+
+def test_masking_after_termination(hopper_run):
+    env, res = hopper_run
+    traj = jax.tree.map(np.asarray, res.trajectory)
+    active = traj["active"]
+    assert active.shape == (T, 4)
+    np.testing.assert_array_equal(res.lengths, active.sum(0))
+    np.testing.assert_allclose(res.returns, traj["rewards"].sum(0), rtol=1e-6)
+    assert np.all(traj["rewards"][~active] == 0)
+    # Once inactive, an episode never becomes active again, and its observation is frozen.
+    for b in range(4):
+        L = int(res.lengths[b])
+        assert active[:L, b].all() and not active[L:, b].any()
+        if L < T - 1:
+            np.testing.assert_array_equal(traj["observations"][L + 1 :, b], np.broadcast_to(traj["observations"][L, b], traj["observations"][L + 1 :, b].shape))
+    # The policy state saw `active` too: it counted exactly the live steps.
+    np.testing.assert_array_equal(res.policy_state, res.lengths)
+
+
+def test_termination_and_time_limit_kept_apart(hopper_run):
+    env, res = hopper_run
+    lengths, term, trunc = map(np.asarray, (res.lengths, res.terminated, res.truncated))
+    # Random-action hoppers fall before the limit; PD ones stand until the time limit.
+    assert np.all(lengths[[0, 2]] < LIMIT) and np.all(term[[0, 2]] == 1) and np.all(trunc[[0, 2]] == 0)
+    assert np.all(lengths[[1, 3]] == LIMIT) and np.all(term[[1, 3]] == 0) and np.all(trunc[[1, 3]] == 1)
+
+
+def test_rollout_matches_step_loop(hopper_run):
+    env, res = hopper_run
+    traj = jax.tree.map(np.asarray, res.trajectory)
+    step = jax.jit(env.step)
+    b = 1
+    s0 = jax.vmap(env.reset)(jax.random.split(jax.random.split(jax.random.PRNGKey(0))[0], 4))
+    s = jax.tree.map(lambda x: x[b], s0)
+    total = 0.0
+    for t in range(int(res.lengths[b])):
+        np.testing.assert_allclose(np.asarray(s.obs), traj["observations"][t, b], atol=1e-6)
+        s = step(s, jnp.asarray(traj["actions"][t, b]))
+        total += float(s.reward)
+    assert total == pytest.approx(float(res.returns[b]), rel=1e-5)
+
+
+def test_bad_arguments():
+    env = envs.make("hopper")
+    pol = envs.per_episode_policy(lambda p, o, k: jnp.zeros(3))
+    with pytest.raises(ValueError, match="num_steps"):
+        envs.make_rollout(env, pol, 0)
+    run = envs.make_rollout(env, pol, 2)
+    with pytest.raises(ValueError, match="batch_size"):
+        run(jax.random.PRNGKey(0), 0)
+
+
+SHARD_SCRIPT = textwrap.dedent(
+    """
+    import json, jax, jax.numpy as jnp, numpy as np
+    import jaxplan.envs as envs
+    assert len(jax.devices()) == 4, jax.devices()
+    env = envs.make("hopper")
+    pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (3,), minval=-1, maxval=1) * p)
+    out = {}
+    for label, devs in [("one", jax.devices()[:1]), ("four", jax.devices())]:
+        res = envs.make_rollout(env, pol, 30, keep_trajectory=True, devices=devs)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
+        out[label] = {"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
+                      "obs": np.asarray(res.trajectory["observations"]).tolist(),
+                      "shards": len(res.returns.sharding.device_set) if hasattr(res.returns, "sharding") else 1}
+    print("RESULT" + json.dumps(out))
+    """
+)
+
+
+def test_sharded_rollout_equals_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")][-1]
+    out = json.loads(line[len("RESULT") :])
+    one, four = out["one"], out["four"]
+    assert four["shards"] == 4 and one["shards"] == 1
+    np.testing.assert_array_equal(one["lengths"], four["lengths"])
+    np.testing.assert_allclose(one["returns"], four["returns"], rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(one["obs"], four["obs"], rtol=1e-5, atol=1e-4)  # same math, separately compiled
+    assert len(one["returns"]) == 6  # 6 episodes on 4 devices: padded to 8, padding dropped
