@@ -60,6 +60,7 @@ def make_sampler(apply_fn: ApplyFn, schedule: Schedule, config: SamplerConfig) -
       `sample(params, rng, obs, target_return) -> plan` where obs is [B, obs_dim] (already
       normalised), target_return is a scalar or [B], and plan is [B, horizon, obs_dim] with
       plan[:, 0] == obs exactly. Works for any B (shapes are taken from obs at trace time).
+      `rng` is one key, or one key per example ([B] typed keys or [B, 2] raw keys).
     """
     if schedule.num_steps != config.steps:
         raise ValueError(
@@ -90,8 +91,19 @@ def make_sampler(apply_fn: ApplyFn, schedule: Schedule, config: SamplerConfig) -
         obs = jnp.asarray(obs, jnp.float32)
         b = obs.shape[0]
         returns = jnp.broadcast_to(jnp.reshape(jnp.asarray(target_return, jnp.float32), (-1,)), (b,))[:, None]
-        init_rng, steps_rng = jax.random.split(rng)
-        x = temp * jax.random.normal(init_rng, (b, config.horizon, config.obs_dim), jnp.float32)
+        shape = (config.horizon, config.obs_dim)
+        if _is_key_batch(rng, b):
+            # One key per example: each plan depends on its own key only, whatever else is in
+            # the batch (so a planner may sample any sub-batch of episodes and get the same plans).
+            pair = jax.vmap(jax.random.split)(rng)
+            x = temp * jax.vmap(lambda k: jax.random.normal(k, shape, jnp.float32))(pair[:, 0])
+            keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, config.steps))(pair[:, 1]), 0, 1)
+            draw = lambda key, like: jax.vmap(lambda k: jax.random.normal(k, shape, like.dtype))(key)
+        else:
+            init_rng, steps_rng = jax.random.split(rng)
+            x = temp * jax.random.normal(init_rng, (b,) + shape, jnp.float32)
+            keys = jax.random.split(steps_rng, config.steps)
+            draw = lambda key, like: jax.random.normal(key, like.shape, like.dtype)
         x = inpaint(x, obs)
 
         def step(x: jax.Array, inputs: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, None]:
@@ -102,15 +114,21 @@ def make_sampler(apply_fn: ApplyFn, schedule: Schedule, config: SamplerConfig) -
             if config.clip_denoised:
                 x0 = jnp.clip(x0, -1.0, 1.0)
             mean, _, log_var = q_posterior(schedule, x0, x, kb)
-            noise = temp * jax.random.normal(key, x.shape, x.dtype)
+            noise = temp * draw(key, x)
             # No noise on the final step (k == 0): the plan is the posterior mean.
             nonzero = (k > 0).astype(x.dtype)
             x = mean + nonzero * jnp.exp(0.5 * log_var) * noise
             return inpaint(x, obs), None
 
         ks = jnp.arange(config.steps - 1, -1, -1, dtype=jnp.int32)
-        keys = jax.random.split(steps_rng, config.steps)
         x, _ = jax.lax.scan(step, x, (ks, keys))
         return x
 
     return sample
+
+
+def _is_key_batch(rng: jax.Array, batch: int) -> bool:
+    """True when `rng` holds one PRNG key per example (typed [B] keys or raw [B, 2] keys)."""
+    if jax.dtypes.issubdtype(rng.dtype, jax.dtypes.prng_key):
+        return rng.ndim == 1 and rng.shape[0] == batch
+    return rng.ndim == 2 and rng.shape[0] == batch

@@ -153,7 +153,8 @@ def make_rollout(
             params = jax.device_put(params, replicated)
         result = body(params, init_state, keys)
         if padded > batch_size:
-            cut = lambda x: x[:batch_size]
+            # Batch-leading leaves lose their padding; batch-level (e.g. scalar) leaves stay.
+            cut = lambda x: x[:batch_size] if getattr(x, "ndim", 0) >= 1 and x.shape[0] == padded else x
             traj = None if result.trajectory is None else jax.tree.map(lambda x: x[:, :batch_size], result.trajectory)
             result = RolloutResult(*(jax.tree.map(cut, f) for f in result[:5]), traj)
         return result

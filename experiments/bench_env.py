@@ -1,0 +1,108 @@
+"""Benchmark: env-steps/s of the batched MJX env vs Gymnasium's CPU env in a Python loop.
+
+Usage: python experiments/bench_env.py [--env hopper] [--batch 1 64 1024 8192] [--steps 1000] [--out DIR]
+Writes a JSON list and a markdown table (with the device each row ran on) to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxplan.envs as envs
+
+
+def cpu_name() -> str:
+    """The CPU model string (from /proc/cpuinfo) and its core count."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next(l.split(":", 1)[1].strip() for l in f if l.startswith("model name"))
+    except (OSError, StopIteration):
+        model = platform.processor() or "unknown CPU"
+    return f"{model} ({os.cpu_count()} cores)"
+
+
+def device_name() -> str:
+    """What JAX runs on: the GPU's name, or the CPU model."""
+    d = jax.devices()[0]
+    return d.device_kind if d.platform == "gpu" else cpu_name()
+
+
+def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2) -> dict:
+    """Steps/s of `steps` jitted, vmapped env steps with uniform random actions."""
+    env = envs.make(name, episode_length=None)
+    pol = envs.per_episode_policy(
+        lambda p, o, k: jax.random.uniform(k, (env.action_size,), minval=-1.0, maxval=1.0)
+    )
+    run = envs.make_rollout(env, pol, steps)
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(jax.random.PRNGKey(0), batch))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(jax.random.PRNGKey(r + 1), batch))
+        best = min(best, time.perf_counter() - t0)
+    return {
+        "env": name, "impl": "mjx", "B": batch, "steps": steps, "seconds": best,
+        "steps_per_s": batch * steps / best, "first_call_s": compile_s, "device": device_name(),
+    }
+
+
+def bench_gymnasium(name: str, steps: int) -> dict:
+    """Steps/s of one Gymnasium v4 env stepped in a Python loop (resets on termination)."""
+    import gymnasium as gym
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = gym.make({"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}[name])
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, g.action_space.shape[0]))
+    g.reset(seed=0)
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = g.step(a)
+        if term or trunc:
+            g.reset()
+    sec = time.perf_counter() - t0
+    return {"env": name, "impl": "gymnasium-cpu", "B": 1, "steps": steps, "seconds": sec,
+            "steps_per_s": steps / sec, "first_call_s": 0.0, "device": cpu_name()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", nargs="+", default=["hopper"], choices=envs.names())
+    ap.add_argument("--batch", type=int, nargs="+", default=[1, 64, 1024, 8192])
+    ap.add_argument("--steps", type=int, default=1000, help="env steps per timed rollout")
+    ap.add_argument("--gym-steps", type=int, default=20000)
+    ap.add_argument("--out", default="out/bench_env")
+    args = ap.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    rows = []
+    for name in args.env:
+        rows.append(bench_gymnasium(name, args.gym_steps))
+        print(rows[-1], flush=True)
+        for b in args.batch:
+            rows.append(bench_mjx(name, b, args.steps))
+            print(rows[-1], flush=True)
+    with open(os.path.join(args.out, "bench_env.json"), "w") as f:
+        json.dump(rows, f, indent=1)
+    lines = ["| env | implementation | B | env-steps/s | first call (compile) s | device |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['env']} | {r['impl']} | {r['B']} | {r['steps_per_s']:,.0f} | {r['first_call_s']:.1f} | {r['device']} |")
+    table = "\n".join(lines)
+    with open(os.path.join(args.out, "bench_env.md"), "w") as f:
+        f.write(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()

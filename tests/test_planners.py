@@ -1,0 +1,141 @@
+"""Planners: DD / Static / Ensemble Action equivalences, saved-NFE counts, compaction."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxplan.envs as envs
+from jaxplan.data import fit_normalizer
+from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule
+from jaxplan.nets import EnsembleConfig, UnetConfig, make_ensemble, make_unet
+from jaxplan.planners import (
+    PlannerConfig,
+    PlannerParams,
+    chunk_sizes_for,
+    make_planner,
+    sample_where_needed,
+    saved_nfe,
+)
+from toy_env import PointMass
+
+H, K, B, T = 6, 3, 8, 14
+
+
+@pytest.fixture(scope="module")
+def parts():
+    env = PointMass()
+    ucfg = UnetConfig(horizon=H, obs_dim=3, dim=8, dim_mults=(1, 2))
+    unet = make_unet(ucfg)
+    sample = make_sampler(unet.apply, make_schedule(K), SamplerConfig(horizon=H, obs_dim=3, steps=K))
+    ecfg = EnsembleConfig(obs_dim=3, action_dim=2, members=3, hidden=(16,), head="nll")
+    ens = make_ensemble(ecfg)
+    data = np.random.default_rng(0).uniform(-2, 2, (500, 3)).astype(np.float32)
+    norm = fit_normalizer("gaussian", data)
+    params = PlannerParams(unet.init(jax.random.PRNGKey(0)), ens.init(jax.random.PRNGKey(1)), norm, norm)
+    return env, sample, ecfg, params
+
+
+def _run(parts, method, delta=0.0, fractions=(1.0,), members=None):
+    env, sample, ecfg, params = parts
+    if members is not None:
+        ecfg = EnsembleConfig(obs_dim=3, action_dim=2, members=members, hidden=(16,), head="nll")
+        params = params._replace(ensemble=make_ensemble(ecfg).init(jax.random.PRNGKey(1)))
+    cfg = PlannerConfig(method=method, horizon=H, nfe_per_plan=2 * K, chunk_fractions=fractions)
+    policy = make_planner(sample, ecfg, cfg, delta=delta)
+    run = envs.make_rollout(env, policy, T, keep_trajectory=True)
+    return run(jax.random.PRNGKey(42), B, params)
+
+
+@pytest.fixture(scope="module")
+def runs(parts):
+    out = {"dd": _run(parts, "dd"), "static": _run(parts, "static")}
+    # One EA batch holding delta = 0, +inf and two intermediate thresholds, two episodes each.
+    deltas = jnp.array([0.0, 0.0, jnp.inf, jnp.inf, 0.02, 0.02, 0.2, 0.2])
+    out["ea"] = _run(parts, "ensemble_action", delta=deltas)
+    out["ea_compact"] = _run(parts, "ensemble_action", delta=deltas, fractions=(0.25, 0.5))
+    return out
+
+
+def test_delta_zero_is_dd(runs):
+    dd, ea = runs["dd"], runs["ea"]
+    for i in (0, 1):
+        np.testing.assert_array_equal(ea.trajectory["actions"][:, i], dd.trajectory["actions"][:, i])
+        assert float(ea.returns[i]) == float(dd.returns[i])
+    assert np.all(np.asarray(dd.policy_state.replans) == T)
+    assert np.all(np.asarray(saved_nfe(dd.policy_state)) == 0)
+
+
+def test_delta_inf_is_static(runs):
+    st, ea = runs["static"], runs["ea"]
+    for i in (2, 3):
+        np.testing.assert_array_equal(ea.trajectory["actions"][:, i], st.trajectory["actions"][:, i])
+        assert int(ea.policy_state.replans[i]) == int(st.policy_state.replans[i])
+
+
+def test_static_saved_nfe_hand_count(runs):
+    # A plan of H states yields H - 1 actions: replans at steps 0, 5, 10 of 14 -> 3 replans.
+    ps = runs["static"].policy_state
+    np.testing.assert_array_equal(ps.replans, 3)
+    np.testing.assert_array_equal(ps.steps, T)
+    np.testing.assert_allclose(saved_nfe(ps), 1 - 3 / 14, rtol=1e-6)
+    # 3 steps needed plans, each sampling all B rows in one call.
+    assert int(ps.sampler_calls) == 3 and int(ps.sampler_rows) == 3 * B
+
+
+def test_thresholds_order_replanning(runs):
+    r = np.asarray(runs["ea"].policy_state.replans)
+    assert r[0] == T and r[2] == 3
+    assert T >= r[4] >= r[6] >= 3
+
+
+def test_compaction_equals_full_batch(runs):
+    a, b = runs["ea"], runs["ea_compact"]
+    np.testing.assert_allclose(a.trajectory["actions"], b.trajectory["actions"], atol=1e-5)
+    np.testing.assert_array_equal(a.policy_state.replans, b.policy_state.replans)
+    np.testing.assert_allclose(a.policy_state.plan, b.policy_state.plan, atol=1e-5)
+    # Smaller chunks sampled fewer rows in total.
+    assert int(b.policy_state.sampler_rows) < int(a.policy_state.sampler_rows)
+    assert int(b.policy_state.sampler_rows) >= int(np.sum(b.policy_state.replans))
+
+
+def test_single_member_always_replans(parts):
+    res = _run(parts, "ensemble_action", delta=1e9, members=1)
+    np.testing.assert_array_equal(res.policy_state.replans, T)
+
+
+def test_no_need_runs_no_denoiser():
+    calls = []
+
+    def fake_sample(keys, rows):
+        calls.append(rows.shape[0])  # trace-time record of the chunk sizes compiled
+        return rows * 0 + 7.0
+
+    f = jax.jit(lambda need, x: sample_where_needed(fake_sample, need, jax.random.split(jax.random.PRNGKey(0), 8), x, x, (2, 8)))
+    x = jnp.arange(8.0)[:, None] * jnp.ones((1, 3))
+    out, n_calls, rows = f(jnp.zeros(8, bool), x)
+    assert int(n_calls) == 0 and int(rows) == 0
+    np.testing.assert_array_equal(out, x)
+    need = jnp.array([0, 1, 0, 0, 1, 1, 0, 0], bool)
+    out, n_calls, rows = f(need, x)
+    assert int(n_calls) == 1 and int(rows) == 8  # 3 rows: the smallest chunk covering them is 8
+    np.testing.assert_array_equal(np.asarray(out)[np.asarray(need)], 7.0)
+    np.testing.assert_array_equal(np.asarray(out)[~np.asarray(need)], np.asarray(x)[~np.asarray(need)])
+    out, n_calls, rows = f(jnp.ones(8, bool), x)
+    assert int(n_calls) == 1 and int(rows) == 8
+    out, n_calls, rows = f(jnp.arange(8) == 3, x)
+    assert int(n_calls) == 1 and int(rows) == 2  # one row: one chunk of 2
+    g = jax.jit(lambda need, x: sample_where_needed(fake_sample, need, jax.random.split(jax.random.PRNGKey(0), 8), x, x, (2,)))
+    out, n_calls, rows = g(need, x)
+    assert int(n_calls) == 2 and int(rows) == 4  # only chunks of 2: two of them for 3 rows
+    np.testing.assert_array_equal(np.asarray(out)[np.asarray(need)], 7.0)
+
+
+def test_config_errors():
+    with pytest.raises(ValueError, match="valid"):
+        PlannerConfig(method="mpc")
+    with pytest.raises(ValueError, match="horizon"):
+        PlannerConfig(horizon=1)
+    with pytest.raises(ValueError, match="fractions"):
+        chunk_sizes_for(10, (0.0,))
+    assert chunk_sizes_for(1000, (1 / 16, 1 / 4, 1.0)) == (63, 250, 1000)
