@@ -46,6 +46,8 @@ class LocomotionConfig:
     # Bounds on state_vector()[2:] (qpos[2:], qvel); None disables the check (Walker2d).
     healthy_state_range: tuple[float, float] | None = (-100.0, 100.0)
     reset_noise_scale: float = 5e-3
+    # As Gymnasium's option: False keeps unhealthy episodes running (only non-finite ends them).
+    terminate_when_unhealthy: bool = True
     velocity_clip: float = 10.0
     # Time limit in env steps; None leaves it to a wrapper (e.g. brax's EpisodeWrapper).
     episode_length: int | None = 1000
@@ -151,7 +153,8 @@ class LocomotionEnv(Env):
         reward = jnp.where(ok, reward, 0.0)
         x_velocity = jnp.where(ok, x_velocity, 0.0)
 
-        terminated = jnp.where(ok & self._is_healthy(data), 0.0, 1.0)
+        healthy = self._is_healthy(data) if self.config.terminate_when_unhealthy else True
+        terminated = jnp.where(ok & healthy, 0.0, 1.0)
         step_count = state.info["step_count"] + 1
         if self.config.episode_length is None:
             truncated = jnp.zeros((), jnp.float32)

@@ -1,0 +1,38 @@
+"""Choosing delta to hit a target replanning rate, instead of hand-picking it per dataset."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def delta_grid(u_samples: np.ndarray, num: int = 16) -> np.ndarray:
+    """Candidate thresholds: quantiles of observed uncertainties (from held-out transitions
+    or a short rollout), spread so the grid covers replanning rates from ~all to ~none."""
+    u = np.asarray(u_samples, np.float64).ravel()
+    u = u[np.isfinite(u)]
+    if u.size == 0:
+        raise ValueError("delta_grid needs at least one finite uncertainty sample")
+    q = np.quantile(u, np.linspace(0.0, 1.0, num))
+    return np.unique(np.concatenate([[0.0], q, [q[-1] * 10 + 1e-6]]))
+
+
+def pick_delta(deltas: np.ndarray, saved: np.ndarray, target_saved: float) -> float:
+    """The threshold whose measured saved-NFE fraction is nearest the target (linear interpolation
+    between the two bracketing grid points; saved NFE grows with delta)."""
+    deltas, saved = np.asarray(deltas, np.float64), np.asarray(saved, np.float64)
+    if deltas.shape != saved.shape or deltas.size == 0:
+        raise ValueError("deltas and saved must be non-empty and of the same shape")
+    if not 0.0 <= target_saved <= 1.0:
+        raise ValueError(f"target_saved must be in [0, 1], got {target_saved}")
+    order = np.argsort(deltas)
+    d, s = deltas[order], np.maximum.accumulate(saved[order])  # enforce monotone
+    if target_saved <= s[0]:
+        return float(d[0])
+    if target_saved >= s[-1]:
+        return float(d[-1])
+    i = int(np.searchsorted(s, target_saved))
+    lo, hi = i - 1, i
+    if s[hi] == s[lo]:
+        return float(d[hi])
+    w = (target_saved - s[lo]) / (s[hi] - s[lo])
+    return float(d[lo] + w * (d[hi] - d[lo]))
