@@ -1,0 +1,144 @@
+"""Inverse-dynamics Deep Ensemble training: all M members in one vmapped, jitted, scanned step.
+
+``ensemble_loss`` sums the members' mean losses and members share no parameters, so one Adam
+over the stacked pytree updates each member exactly as if it were trained alone (Adam is
+per-coordinate). Each member sees the same batch; members differ by their initialisation only.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxplan.data import Dataset, Normalizer, Transitions, sample_transitions, transition_arrays
+from jaxplan.nets import ensemble_loss, make_ensemble
+from jaxplan.training.checkpoint import dataset_fingerprint, export_model, make_meta
+from jaxplan.training.config import EnsembleTrainConfig, compile_key, ensemble_config_from_dict
+from jaxplan.training.loop import check_dataset, load_model, read_meta, train_model
+from jaxplan.training.train_state import TrainState, create_train_state, ema_update, mixed_precision, scan_steps
+
+__all__ = [
+    "make_ensemble_optimizer",
+    "init_ensemble_state",
+    "make_ensemble_step",
+    "ensemble_chunk",
+    "ensemble_transitions",
+    "ensemble_meta",
+    "train_ensemble",
+    "load_ensemble",
+    "export_ensemble",
+]
+
+
+def make_ensemble_optimizer(config: EnsembleTrainConfig) -> optax.GradientTransformation:
+    """Adam at ``config.learning_rate``."""
+    return optax.adam(config.learning_rate)
+
+
+def init_ensemble_state(config: EnsembleTrainConfig) -> TrainState:
+    """Fresh TrainState from ``config.seed``: network init and a separate training key stream (jitted)."""
+    return _cached_init(compile_key(config))(jnp.asarray(config.seed, jnp.uint32))
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_init(config: Any) -> Callable[[jax.Array], TrainState]:
+    """Jitted ``init(seed) -> TrainState`` per distinct network (seed traced: no recompile per seed)."""
+
+    def init(seed: jax.Array) -> TrainState:
+        init_rng, train_rng = jax.random.split(jax.random.key(seed))
+        params = make_ensemble(config.ensemble_config).init(init_rng)
+        return create_train_state(params, make_ensemble_optimizer(config), train_rng)
+
+    return jax.jit(init)
+
+
+def make_ensemble_step(config: EnsembleTrainConfig) -> Callable[[TrainState, Transitions], tuple[TrainState, Any]]:
+    """Pure ``step(state, transitions) -> (state, mean member loss)``: one update of every member."""
+    net_config = config.ensemble_config
+    optimizer = make_ensemble_optimizer(config)
+
+    def member_loss(params: Any, batch: Transitions) -> jax.Array:
+        return ensemble_loss(net_config, params, batch.obs, batch.next_obs, batch.actions)
+
+    loss_fn = mixed_precision(member_loss, config.compute_dtype)
+
+    def step(state: TrainState, data: Transitions) -> tuple[TrainState, Any]:
+        rng, sample_rng = jax.random.split(jax.random.wrap_key_data(state.rng))
+        batch = sample_transitions(data, sample_rng, config.batch_size)
+        loss, grads = jax.value_and_grad(loss_fn)(state.params, batch)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        ema = ema_update(state.ema_params, params, state.step, config.ema_decay, config.ema_every, config.ema_start)
+        new = TrainState(
+            step=state.step + 1, params=params, ema_params=ema, opt_state=opt_state, rng=jax.random.key_data(rng)
+        )
+        return new, loss / config.members
+
+    return step
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_chunk(key: EnsembleTrainConfig) -> Callable[..., Any]:
+    """One jitted chunk function per distinct step math (a cache of pure functions)."""
+    return scan_steps(make_ensemble_step(key))
+
+
+def ensemble_chunk(config: EnsembleTrainConfig) -> Callable[..., Any]:
+    """Jitted ``chunk(state, transitions, num_steps) -> (state, losses)``, shared by equal configs."""
+    return _cached_chunk(compile_key(config))
+
+
+def ensemble_transitions(config: EnsembleTrainConfig, dataset: Dataset, normalizer: Normalizer) -> Transitions:
+    """Device-resident (s_t, s_{t+1}, a_t) with normalized states and raw actions."""
+    return transition_arrays(dataset, normalizer)
+
+
+def ensemble_meta(config: EnsembleTrainConfig, fingerprint: str) -> dict[str, Any]:
+    """Checkpoint meta of an ensemble run."""
+    return make_meta("ensemble", config, config.ensemble_config, config.normalizer, fingerprint)
+
+
+def train_ensemble(
+    config: EnsembleTrainConfig, dataset: Dataset, workdir: str, progress: bool = True
+) -> TrainState:
+    """Trains (or resumes) an inverse-dynamics ensemble; same contract as ``train_diffuser``.
+
+    Args:
+      config: the run's settings (members, hidden, head "mse" / "nll", ...).
+      dataset: offline data of ``config.env`` (sizes checked).
+      workdir: checkpoints and ``log.jsonl``; an existing checkpoint is resumed, one of another
+        config or dataset raises CheckpointMismatchError.
+      progress: show a tqdm bar.
+
+    Returns:
+      The final TrainState; its params have a leading member axis M.
+    """
+    check_dataset(config.env, config.obs_dim, config.action_dim, dataset)
+    meta = ensemble_meta(config, dataset_fingerprint(dataset))
+    return train_model(
+        config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,
+        ensemble_chunk(config), progress, f"ensemble-{config.head}",
+    )
+
+
+def load_ensemble(path: str, step: Optional[int] = None) -> tuple[EnsembleTrainConfig, Any, Normalizer]:
+    """Loads a trained ensemble for planning.
+
+    Args:
+      path: a training workdir (newest checkpoint, or ``step``) or a file from ``export_ensemble``.
+      step: checkpoint step (workdir only).
+
+    Returns:
+      (config, EMA params [M, ...], normalizer); use with ``jaxplan.nets.predict(config.ensemble_config, ...)``.
+    """
+    return load_model(path, "ensemble", ensemble_config_from_dict, init_ensemble_state, step)
+
+
+def export_ensemble(workdir: str, path: str, step: Optional[int] = None) -> int:
+    """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes."""
+    _, params, normalizer = load_ensemble(workdir, step)
+    return export_model(path, read_meta(workdir, step), params, normalizer)

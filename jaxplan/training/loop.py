@@ -1,0 +1,182 @@
+"""The host loop shared by both trainers: scanned chunks, progress bar, JSON-lines log, checkpoints."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import time
+from typing import Any, Callable, Optional
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from jaxplan.data import Dataset, Normalizer, fit_normalizer
+from jaxplan.training.checkpoint import (
+    Checkpointer,
+    CheckpointMismatchError,
+    check_compatible,
+    read_export,
+)
+from jaxplan.training.train_state import TrainState, precision_context
+
+__all__ = ["LOG_FILE", "check_dataset", "load_env_dataset", "read_log", "run_loop", "train_model", "load_model", "read_meta"]
+
+LOG_FILE = "log.jsonl"
+Chunk = Callable[[TrainState, Any, int], tuple[TrainState, jax.Array]]
+
+
+def check_dataset(env: str, obs_dim: int, action_dim: int, dataset: Dataset) -> None:
+    """ValueError unless the dataset's observation and action sizes are the environment's."""
+    if (dataset.obs_dim, dataset.action_dim) != (obs_dim, action_dim):
+        raise ValueError(
+            f"dataset has obs_dim {dataset.obs_dim} and action_dim {dataset.action_dim}, but env {env!r} "
+            f"has {obs_dim} and {action_dim}: the data is from another environment"
+        )
+
+
+def load_env_dataset(path: str, env: str) -> Dataset:
+    """Reads a D4RL HDF5 file for ``env``; a file of other observation / action sizes is a clear error."""
+    from jaxplan.data import load_d4rl
+    from jaxplan.training.config import env_sizes
+
+    obs_dim, action_dim = env_sizes(env)
+    dataset = load_d4rl(path)
+    if (dataset.obs_dim, dataset.action_dim) != (obs_dim, action_dim):
+        raise ValueError(
+            f"{path}: observations have {dataset.obs_dim} dims and actions {dataset.action_dim}, but env "
+            f"{env!r} has {obs_dim} and {action_dim}: the file is from another environment"
+        )
+    return dataset
+
+
+def read_log(workdir: str) -> list[dict[str, Any]]:
+    """The JSON-lines training log of ``workdir`` as a list of records."""
+    with open(os.path.join(workdir, LOG_FILE)) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def run_loop(
+    state: TrainState,
+    chunk: Chunk,
+    data: Any,
+    config: Any,
+    checkpointer: Checkpointer,
+    normalizer: Normalizer,
+    meta: dict[str, Any],
+    progress: bool = True,
+    desc: str = "train",
+) -> TrainState:
+    """Runs ``chunk`` until ``config.steps``, checkpointing every ``config.checkpoint_every`` and at the end.
+
+    A chunk never crosses a checkpoint step, so a resumed run visits the same step boundaries.
+    Each host call appends ``{"step", "loss", "loss_last", "steps_per_s", ...}`` to
+    ``workdir/log.jsonl``; the first record's rate includes compilation.
+    """
+    step = int(state.step)
+    total = config.steps
+    log_path = os.path.join(checkpointer.workdir, LOG_FILE)
+    bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not progress, dynamic_ncols=True)
+    with open(log_path, "a") as log, precision_context(config.matmul_precision):
+        while step < total:
+            next_ckpt = (step // config.checkpoint_every + 1) * config.checkpoint_every
+            n = min(config.steps_per_call, total - step, next_ckpt - step)
+            t0 = time.perf_counter()
+            state, losses = chunk(state, data, n)
+            losses = np.asarray(losses)  # blocks: the rate below is device time plus dispatch
+            dt = time.perf_counter() - t0
+            step += n
+            record = {
+                "step": step,
+                "loss": float(losses.mean()),
+                "loss_last": float(losses[-1]),
+                "steps_per_s": n / dt,
+                "seconds": dt,
+            }
+            if not np.isfinite(record["loss"]):
+                bar.close()
+                raise FloatingPointError(f"{desc}: non-finite loss {record['loss']} at step {step}")
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+            bar.update(n)
+            bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['steps_per_s']:.1f}")
+            if step % config.checkpoint_every == 0 or step == total:
+                checkpointer.save(state, normalizer, meta)
+    bar.close()
+    return state
+
+
+def train_model(
+    config: Any,
+    dataset: Dataset,
+    workdir: str,
+    meta: dict[str, Any],
+    init_fn: Callable[[Any], TrainState],
+    make_data: Callable[[Any, Dataset, Normalizer], Any],
+    chunk: Chunk,
+    progress: bool,
+    desc: str,
+) -> TrainState:
+    """Fresh start or resume in ``workdir``, then ``run_loop``; the recipe both trainers share.
+
+    On resume the checkpoint's meta must match ``meta`` (CheckpointMismatchError otherwise), and
+    the saved normalizer, not a refit, builds the data, so the run continues bit for bit.
+    """
+    os.makedirs(workdir, exist_ok=True)
+    ckpt = Checkpointer(workdir, config.max_to_keep)
+    try:
+        resume = ckpt.latest_step()
+        if resume is not None:
+            check_compatible(ckpt.read_meta(resume), meta, ckpt.directory)
+            normalizer = ckpt.restore_normalizer(resume)
+        else:
+            normalizer = fit_normalizer(config.normalizer, dataset.observations)
+        data = make_data(config, dataset, normalizer)
+        if resume is not None:
+            state = ckpt.restore_state(jax.eval_shape(functools.partial(init_fn, config)), resume)
+        else:
+            state = init_fn(config)
+        # Committed like restored arrays, so fresh and resumed runs hit the same compiled chunk.
+        state = jax.device_put(state, jax.devices()[0])
+        return run_loop(state, chunk, data, config, ckpt, normalizer, meta, progress, desc)
+    finally:
+        ckpt.close()
+
+
+def load_model(
+    path: str,
+    kind: str,
+    from_dict: Callable[[dict[str, Any]], Any],
+    init_fn: Callable[[Any], TrainState],
+    step: Optional[int] = None,
+) -> tuple[Any, Any, Normalizer]:
+    """(config, EMA params, normalizer) from a workdir's checkpoint or an exported file."""
+    if os.path.isfile(path):
+        meta, params, normalizer = read_export(path)
+        _expect_kind(meta, kind, path)
+        return from_dict(meta["config"]), params, normalizer
+    ckpt = Checkpointer(path, max_to_keep=None, create=False)
+    try:
+        meta = ckpt.read_meta(step)
+        _expect_kind(meta, kind, path)
+        config = from_dict(meta["config"])
+        state = ckpt.restore_state(jax.eval_shape(functools.partial(init_fn, config)), step)
+        return config, state.ema_params, ckpt.restore_normalizer(step)
+    finally:
+        ckpt.close()
+
+
+def read_meta(workdir: str, step: Optional[int] = None) -> dict[str, Any]:
+    """The meta item of a workdir's checkpoint (default newest)."""
+    ckpt = Checkpointer(workdir, max_to_keep=None, create=False)
+    try:
+        return ckpt.read_meta(step)
+    finally:
+        ckpt.close()
+
+
+def _expect_kind(meta: dict[str, Any], kind: str, path: str) -> None:
+    """CheckpointMismatchError when ``path`` holds another model kind."""
+    if meta.get("kind") != kind:
+        raise CheckpointMismatchError(f"{path} holds a {meta.get('kind')!r} model, not a {kind!r} one")

@@ -1,0 +1,285 @@
+"""Training on the CPU with tiny configs: loss goes down, checkpoints round-trip, resume is exact."""
+
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplan.data import Dataset, save_d4rl
+from jaxplan.training import (
+    Checkpointer,
+    CheckpointMismatchError,
+    DiffuserTrainConfig,
+    EnsembleTrainConfig,
+    ema_update,
+    export_diffuser,
+    export_ensemble,
+    init_diffuser_state,
+    load_diffuser,
+    load_ensemble,
+    load_env_dataset,
+    mixed_precision,
+    read_log,
+    train_diffuser,
+    train_ensemble,
+)
+from jaxplan.nets import ensemble_loss
+
+OBS, ACT = 11, 3  # hopper
+
+TINY_DD = DiffuserTrainConfig(
+    env="hopper",
+    horizon=8,
+    diffusion_steps=5,
+    dim=8,
+    dim_mults=(1, 2),
+    batch_size=8,
+    grad_accum=2,
+    learning_rate=1e-3,
+    ema_start=4,
+    ema_every=2,
+    steps=8,
+    steps_per_call=4,
+    checkpoint_every=4,
+)
+TINY_ENS = EnsembleTrainConfig(
+    env="hopper",
+    members=2,
+    hidden=(16, 16),
+    learning_rate=3e-3,
+    batch_size=32,
+    ema_start=4,
+    ema_every=2,
+    steps=8,
+    steps_per_call=4,
+    checkpoint_every=4,
+)
+
+
+def toy_dataset(num_episodes: int = 4, length: int = 24, obs_dim: int = OBS, act_dim: int = ACT, seed: int = 0) -> Dataset:
+    """Episodes of s_{t+1} = s_t + 0.1 B a_t + small noise (learnable inverse dynamics), half terminated."""
+    rng = np.random.default_rng(seed)
+    mix = rng.normal(size=(act_dim, obs_dim))
+    obs, acts = [], []
+    for _ in range(num_episodes):
+        s = rng.normal(size=obs_dim) * 0.1
+        a = np.tanh(rng.normal(size=(length, act_dim)))
+        for t in range(length):
+            obs.append(s)
+            s = s + 0.1 * a[t] @ mix + 0.005 * rng.normal(size=obs_dim)
+        acts.append(a)
+    n = num_episodes * length
+    ends = np.arange(1, num_episodes + 1) * length - 1
+    terminals, timeouts = np.zeros(n, bool), np.zeros(n, bool)
+    terminals[ends[1::2]] = True
+    timeouts[ends[0::2]] = True
+    return Dataset(
+        observations=np.asarray(obs, np.float32),
+        actions=np.concatenate(acts).astype(np.float32),
+        rewards=rng.uniform(0.5, 1.5, size=n).astype(np.float32),
+        terminals=terminals,
+        timeouts=timeouts,
+    )
+
+
+def leaves_equal(a, b) -> bool:
+    """Bit-exact equality of two pytrees (structure, dtypes, values)."""
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    if jax.tree.structure(a) != jax.tree.structure(b) or len(la) != len(lb):
+        return False
+    return all(np.asarray(x).dtype == np.asarray(y).dtype and np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return toy_dataset()
+
+
+@pytest.fixture(scope="module")
+def dd_run(dataset, tmp_path_factory):
+    """An uninterrupted 8-step tiny diffuser run: (workdir, final state)."""
+    workdir = str(tmp_path_factory.mktemp("dd"))
+    return workdir, train_diffuser(TINY_DD, dataset, workdir, progress=False)
+
+
+@pytest.fixture(scope="module")
+def ens_run(dataset, tmp_path_factory):
+    """An uninterrupted 8-step tiny NLL ensemble run: (workdir, final state)."""
+    workdir = str(tmp_path_factory.mktemp("ens"))
+    return workdir, train_ensemble(TINY_ENS.replace(head="nll"), dataset, workdir, progress=False)
+
+
+# ---------------------------------------------------------------- configuration
+
+
+@pytest.mark.parametrize(
+    "cls, changes, match",
+    [
+        (DiffuserTrainConfig, dict(horizon=1), "horizon must be >= 2"),
+        (DiffuserTrainConfig, dict(steps=0), "steps must be >= 1"),
+        (DiffuserTrainConfig, dict(env="cheetah"), "env must be one of"),
+        (DiffuserTrainConfig, dict(normalizer="quantile"), "normalizer must be one of"),
+        (DiffuserTrainConfig, dict(compute_dtype="float16"), "compute_dtype must be one of"),
+        (DiffuserTrainConfig, dict(horizon=10, dim_mults=(1, 2, 4)), "multiple of"),
+        (EnsembleTrainConfig, dict(members=0), "members must be >= 1"),
+        (EnsembleTrainConfig, dict(steps=0), "steps must be >= 1"),
+        (EnsembleTrainConfig, dict(head="laplace"), "head must be one of"),
+        (EnsembleTrainConfig, dict(env="ant"), "env must be one of"),
+    ],
+)
+def test_bad_config_is_a_clear_error(cls, changes, match):
+    with pytest.raises(ValueError, match=match):
+        cls(**changes)
+
+
+def test_defaults_are_the_papers():
+    c = DiffuserTrainConfig()
+    assert (c.horizon, c.diffusion_steps, c.dim, c.dim_mults) == (100, 100, 128, (1, 4, 8))
+    assert (c.learning_rate, c.batch_size, c.grad_accum, c.effective_batch) == (2e-4, 32, 2, 64)
+    assert (c.ema_decay, c.ema_every, c.ema_start, c.returns_scale) == (0.995, 10, 2000, 400.0)
+    assert DiffuserTrainConfig(env="walker2d").returns_scale == 550.0
+    e = EnsembleTrainConfig()
+    assert (e.members, e.hidden, e.head) == (5, (512, 512), "mse")
+
+
+def test_dataset_of_another_env_is_an_error(dataset, tmp_path):
+    bad = toy_dataset(obs_dim=17, act_dim=6)
+    with pytest.raises(ValueError, match="another environment"):
+        train_diffuser(TINY_DD, bad, str(tmp_path / "a"), progress=False)
+    with pytest.raises(ValueError, match="another environment"):
+        train_ensemble(TINY_ENS, bad, str(tmp_path / "b"), progress=False)
+    path = str(tmp_path / "walker.hdf5")
+    save_d4rl(bad, path)
+    with pytest.raises(ValueError, match="another environment"):
+        load_env_dataset(path, "hopper")
+    assert load_env_dataset(path, "walker2d").obs_dim == 17
+
+
+# ---------------------------------------------------------------- EMA
+
+
+def test_ema_follows_the_schedule():
+    decay, every, start = 0.9, 3, 7
+    update = jax.jit(lambda e, p, s: ema_update(e, p, s, decay, every, start))
+    ema = {"w": jnp.zeros(())}
+    expect = 0.0
+    for step in range(20):
+        params = {"w": jnp.asarray(float(step + 1))}
+        ema = update(ema, params, jnp.asarray(step, jnp.int32))
+        if step % every == 0:
+            # Before `start` the EMA is reset to the params (the Diffuser trainer); then it decays.
+            expect = float(step + 1) if step < start else decay * expect + (1 - decay) * (step + 1)
+        np.testing.assert_allclose(float(ema["w"]), expect, rtol=1e-6)
+
+
+# ---------------------------------------------------------------- diffuser
+
+
+def test_diffuser_loss_decreases(dataset, tmp_path):
+    config = TINY_DD.replace(steps=240, checkpoint_every=240)
+    train_diffuser(config, dataset, str(tmp_path), progress=False)
+    log = read_log(str(tmp_path))
+    assert [r["step"] for r in log] == list(range(4, 241, 4))
+    first = np.mean([r["loss"] for r in log[:5]])
+    last = np.mean([r["loss"] for r in log[-5:]])
+    assert last < 0.8 * first, (first, last)
+
+
+def test_diffuser_checkpoint_round_trip_is_bit_exact(dd_run, tmp_path):
+    workdir, state = dd_run
+    ckpt = Checkpointer(workdir, create=False)
+    assert ckpt.latest_step() == 8
+    restored = ckpt.restore_state(jax.eval_shape(lambda: init_diffuser_state(TINY_DD)))
+    ckpt.close()
+    assert leaves_equal(restored, state)
+    config, params, normalizer = load_diffuser(workdir)
+    assert config == TINY_DD
+    assert leaves_equal(params, state.ema_params)
+    assert not leaves_equal(state.ema_params, state.params)  # the EMA is active past ema_start
+    path = str(tmp_path / "dd.msgpack")
+    assert export_diffuser(workdir, path) == os.path.getsize(path)
+    config2, params2, normalizer2 = load_diffuser(path)
+    assert config2 == TINY_DD and leaves_equal(params2, params)
+    assert leaves_equal(dataclasses.asdict(normalizer2), dataclasses.asdict(normalizer))
+
+
+def test_diffuser_resume_equals_uninterrupted(dd_run, dataset, tmp_path):
+    _, uninterrupted = dd_run
+    workdir = str(tmp_path)
+    half = train_diffuser(TINY_DD.replace(steps=4), dataset, workdir, progress=False)
+    assert int(half.step) == 4
+    resumed = train_diffuser(TINY_DD, dataset, workdir, progress=False)
+    assert int(resumed.step) == 8
+    assert leaves_equal(resumed, uninterrupted)
+    assert [r["step"] for r in read_log(workdir)] == [4, 8]
+
+
+def test_same_seed_same_result_other_seed_differs(dd_run, dataset, tmp_path):
+    _, first = dd_run
+    again = train_diffuser(TINY_DD, dataset, str(tmp_path / "a"), progress=False)
+    assert leaves_equal(again, first)
+    other = train_diffuser(TINY_DD.replace(seed=1), dataset, str(tmp_path / "b"), progress=False)
+    assert not leaves_equal(other.params, first.params)
+
+
+def test_checkpoint_of_another_config_is_an_error(dd_run, dataset):
+    workdir, _ = dd_run
+    with pytest.raises(CheckpointMismatchError, match="dim: checkpoint 8 vs config 16"):
+        train_diffuser(TINY_DD.replace(dim=16), dataset, workdir, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="another dataset"):
+        train_diffuser(TINY_DD, toy_dataset(seed=5), workdir, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="not a 'ensemble'"):
+        train_ensemble(TINY_ENS, dataset, workdir, progress=False)
+    with pytest.raises(CheckpointMismatchError, match="not a 'ensemble'"):
+        load_ensemble(workdir)
+    # Loop-only fields may change: asking for no more steps than done is a no-op resume.
+    assert int(train_diffuser(TINY_DD.replace(steps_per_call=2), dataset, workdir, progress=False).step) == 8
+
+
+# ---------------------------------------------------------------- ensemble
+
+
+@pytest.mark.parametrize("head", ["mse", "nll"])
+def test_ensemble_loss_decreases_and_members_differ(head, dataset, tmp_path):
+    config = TINY_ENS.replace(head=head, steps=200, steps_per_call=50, checkpoint_every=200)
+    state = train_ensemble(config, dataset, str(tmp_path), progress=False)
+    log = read_log(str(tmp_path))
+    assert log[-1]["loss"] < log[0]["loss"] - (0.05 if head == "mse" else 0.3), log
+    kernels = jax.tree.leaves(state.params)
+    assert all(k.shape[0] == 2 for k in kernels)
+    assert not np.array_equal(np.asarray(kernels[-1][0]), np.asarray(kernels[-1][1]))
+
+
+def test_ensemble_round_trip_and_resume(ens_run, dataset, tmp_path):
+    workdir, uninterrupted = ens_run
+    config, params, normalizer = load_ensemble(workdir)
+    assert config == TINY_ENS.replace(head="nll")
+    assert leaves_equal(params, uninterrupted.ema_params)
+    path = str(tmp_path / "ens.msgpack")
+    export_ensemble(workdir, path)
+    assert leaves_equal(load_ensemble(path)[1], params)
+    resume_dir = str(tmp_path / "resume")
+    train_ensemble(config.replace(steps=4), dataset, resume_dir, progress=False)
+    resumed = train_ensemble(config, dataset, resume_dir, progress=False)
+    assert leaves_equal(resumed, uninterrupted)
+    with pytest.raises(CheckpointMismatchError, match="head: checkpoint 'nll' vs config 'mse'"):
+        train_ensemble(config.replace(head="mse"), dataset, workdir, progress=False)
+
+
+def test_bfloat16_mixed_precision_changes_only_the_matmuls(ens_run, dataset):
+    _, state = ens_run
+    cfg = TINY_ENS.replace(head="nll").ensemble_config
+    s = jnp.asarray(dataset.observations[:-1])
+    s_next = jnp.asarray(dataset.observations[1:])
+    a = jnp.asarray(dataset.actions[:-1])
+    loss = lambda p: ensemble_loss(cfg, p, s, s_next, a)  # noqa: E731
+    f32 = jax.jit(loss)(state.params)
+    bf16_loss = jax.jit(mixed_precision(loss, "bfloat16"))
+    bf16 = bf16_loss(state.params)
+    grads = jax.jit(jax.grad(mixed_precision(loss, "bfloat16")))(state.params)
+    assert bf16.dtype == jnp.float32 and float(bf16) != float(f32)
+    np.testing.assert_allclose(float(bf16), float(f32), rtol=0.05, atol=0.02)
+    assert all(g.dtype == jnp.float32 for g in jax.tree.leaves(grads))
