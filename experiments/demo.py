@@ -1,0 +1,104 @@
+"""End-to-end demo on the CPU in minutes: batched MJX episodes, then DD vs Ensemble Action.
+
+1. Runs B hopper and walker2d episodes in parallel with a random policy and a PD controller
+   and prints return, length and D4RL normalized score.
+2. Plans with a tiny (untrained) Decision Diffuser and inverse-dynamics ensemble, replanning
+   every step (DD) or only when the ensemble is uncertain (Ensemble Action), and prints
+   replans, saved NFE and wall-clock side by side. Trained checkpoints replace the random
+   weights as they land (see README).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxplan.envs as envs
+from jaxplan.data import fit_normalizer
+from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
+from jaxplan.nets import EnsembleConfig, UnetConfig, make_ensemble, make_unet, predict
+from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
+from jaxplan.planners.calibration import delta_grid
+
+
+def pd_policy(nu: int):
+    """Hold the joints at zero and the torso upright: a hand-written baseline."""
+    return envs.per_episode_policy(
+        lambda p, o, k: jnp.clip(-o[2 : 2 + nu] - 0.1 * o[-nu:] - o[1], -1.0, 1.0)
+    )
+
+
+def random_policy(nu: int):
+    return envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (nu,), minval=-1.0, maxval=1.0))
+
+
+def rollout_table(batch: int, steps: int) -> None:
+    """Part 1: batched rollouts of two simple policies on both environments."""
+    print(f"\n== {batch} episodes x {steps} steps per row, one jitted lax.scan each ==")
+    print(f"{'env':9s} {'policy':7s} {'return':>16s} {'length':>7s} {'score':>7s} {'env-steps/s':>12s}")
+    for name in envs.names():
+        env = envs.make(name, episode_length=steps)
+        for label, pol in (("random", random_policy(env.action_size)), ("PD", pd_policy(env.action_size))):
+            run = envs.make_rollout(env, pol, steps)
+            jax.block_until_ready(run(jax.random.PRNGKey(0), batch))  # compile
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(run(jax.random.PRNGKey(1), batch))
+            dt = time.perf_counter() - t0
+            ret = np.asarray(res.returns)
+            score = envs.normalized_score(name, ret)
+            print(
+                f"{name:9s} {label:7s} {ret.mean():8.1f} ± {ret.std():5.1f} {np.asarray(res.lengths).mean():7.1f} "
+                f"{score.mean():7.1f} {batch * steps / dt:12,.0f}"
+            )
+
+
+def planner_table(batch: int, steps: int) -> None:
+    """Part 2: DD vs Ensemble Action with tiny untrained networks on hopper."""
+    env = envs.make("hopper", episode_length=steps)
+    d, a, h, k = env.observation_size, env.action_size, 16, 5
+    unet = make_unet(UnetConfig(horizon=h, obs_dim=d, dim=16, dim_mults=(1, 2)))
+    scfg = SamplerConfig(horizon=h, obs_dim=d, steps=k)
+    sample = make_sampler(unet.apply, make_schedule(k), scfg)
+    ecfg = EnsembleConfig(obs_dim=d, action_dim=a, members=5, hidden=(64, 64), head="nll")
+    traj = envs.make_rollout(env, pd_policy(a), 50, keep_trajectory=True)(jax.random.PRNGKey(0), 16).trajectory
+    obs = np.asarray(traj["observations"])
+    norm = fit_normalizer("gaussian", obs.reshape(-1, d))
+    params = PlannerParams(unet.init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
+    _, u = predict(ecfg, params.ensemble, norm.normalize(obs[:-1]), norm.normalize(obs[1:]))
+    delta = float(np.quantile(np.asarray(u), 0.9))
+    print(f"\n== hopper, {batch} episodes x {steps} steps: tiny UNTRAINED planners (H={h}, K={k}, M=5) ==")
+    print("   (returns are meaningless until trained checkpoints land; the compute accounting is real)")
+    print(f"{'planner':18s} {'return':>8s} {'replans/ep':>10s} {'saved NFE':>9s} {'denoiser rows':>13s} {'s/step':>8s}")
+    cfg = PlannerConfig(horizon=h, nfe_per_plan=nfe_per_plan(scfg), chunk_fractions=(0.25, 1.0))
+    for label, method, dl in (("DD", "dd", 0.0), (f"EA (delta={delta:.3g})", "ensemble_action", delta), ("Static", "static", 0.0)):
+        run = envs.make_rollout(env, make_planner(sample, ecfg, cfg.replace(method=method), delta=dl), steps)
+        jax.block_until_ready(run(jax.random.PRNGKey(3), batch, params))  # compile
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(run(jax.random.PRNGKey(4), batch, params))
+        dt = time.perf_counter() - t0
+        ps = res.policy_state
+        print(
+            f"{label:18s} {float(np.mean(res.returns)):8.1f} {float(np.mean(ps.replans)):10.1f} "
+            f"{float(np.mean(saved_nfe(ps))):9.1%} {int(ps.sampler_rows):13d} {dt / steps:8.4f}"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--planner-steps", type=int, default=60)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    print(f"jaxplan demo on {jax.devices()[0].platform.upper()} ({jax.devices()[0].device_kind})")
+    rollout_table(args.batch, args.steps)
+    planner_table(8, args.planner_steps)
+    print(f"\ndone in {time.perf_counter() - t0:.0f} s (most of it XLA compilation)")
+
+
+if __name__ == "__main__":
+    main()
