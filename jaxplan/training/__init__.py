@@ -30,6 +30,7 @@ from jaxplan.training.loop import check_dataset as check_dataset
 from jaxplan.training.loop import load_env_dataset as load_env_dataset
 from jaxplan.training.loop import read_log as read_log
 from jaxplan.training.train_state import TrainState as TrainState
+from jaxplan.training.train_state import cast_floating as cast_floating
 from jaxplan.training.train_state import create_train_state as create_train_state
 from jaxplan.training.train_state import ema_update as ema_update
 from jaxplan.training.train_state import mixed_precision as mixed_precision
@@ -45,6 +46,7 @@ __all__ = [
     "DiffuserTrainConfig",
     "EnsembleTrainConfig",
     "TrainState",
+    "cast_floating",
     "check_dataset",
     "config_to_dict",
     "create_train_state",

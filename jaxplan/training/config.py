@@ -45,8 +45,10 @@ LOOP_FIELDS = ("steps", "steps_per_call", "checkpoint_every", "max_to_keep")
 
 def env_sizes(env: str) -> tuple[int, int]:
     """(obs_dim, action_dim) of a registered environment; ValueError for an unknown name."""
-    from jaxplan.envs import ACTION_SIZES, OBSERVATION_SIZES  # lazy: importing envs loads MJX
-
+    try:  # lazy: importing jaxplan.envs loads MuJoCo / MJX
+        from jaxplan.envs import ACTION_SIZES, OBSERVATION_SIZES
+    except ImportError:  # a training-only machine without MuJoCo: the same sizes, D4RL's
+        OBSERVATION_SIZES, ACTION_SIZES = {"hopper": 11, "walker2d": 17}, {"hopper": 3, "walker2d": 6}
     if env not in OBSERVATION_SIZES:
         raise ValueError(f"unknown env {env!r}; valid names: {sorted(OBSERVATION_SIZES)}")
     return OBSERVATION_SIZES[env], ACTION_SIZES[env]
