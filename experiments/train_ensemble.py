@@ -24,7 +24,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--export", help="also write EMA params + normalizer + config to this one file")
     p.add_argument("--no-progress", action="store_true")
     for name, typ in [
-        ("head", str), ("members", int), ("uncertainty", str), ("steps", int), ("steps-per-call", int),
+        ("head", str), ("members", int), ("uncertainty", str), ("steps", int), ("max-seconds", float), ("steps-per-call", int),
         ("checkpoint-every", int), ("seed", int), ("batch-size", int), ("learning-rate", float),
         ("ema-start", int), ("normalizer", str), ("compute-dtype", str), ("matmul-precision", str),
     ]:

@@ -217,6 +217,14 @@ def test_diffuser_resume_equals_uninterrupted(dd_run, dataset, tmp_path):
     assert [r["step"] for r in read_log(workdir)] == [4, 8]
 
 
+def test_time_budget_stops_with_a_checkpoint(dd_run, dataset, tmp_path):
+    state = train_diffuser(TINY_DD.replace(steps=400, max_seconds=0.0), dataset, str(tmp_path), progress=False)
+    assert int(state.step) == 4
+    ckpt = Checkpointer(str(tmp_path), create=False)
+    assert ckpt.latest_step() == 4
+    ckpt.close()
+
+
 def test_same_seed_same_result_other_seed_differs(dd_run, dataset, tmp_path):
     _, first = dd_run
     again = train_diffuser(TINY_DD, dataset, str(tmp_path / "a"), progress=False)

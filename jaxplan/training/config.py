@@ -40,7 +40,7 @@ MATMUL_PRECISIONS = (None, "default", "high", "highest", "bfloat16", "tensorfloa
 NORMALIZERS = ("cdf", "gaussian", "minmax")
 PAD_VALUES = ("zero", "normalized_zero")
 # Fields that only schedule the loop: a run may resume with different values of these.
-LOOP_FIELDS = ("steps", "steps_per_call", "checkpoint_every", "max_to_keep")
+LOOP_FIELDS = ("steps", "steps_per_call", "checkpoint_every", "max_to_keep", "max_seconds")
 
 
 def env_sizes(env: str) -> tuple[int, int]:
@@ -61,6 +61,8 @@ def _check_common(c: Any) -> None:
     for field in positive:
         if getattr(c, field) < 1:
             raise ValueError(f"{name}.{field} must be >= 1 (got {getattr(c, field)}).")
+    if c.max_seconds is not None and c.max_seconds < 0:
+        raise ValueError(f"{name}.max_seconds must be >= 0 or None (got {c.max_seconds}).")
     if c.ema_start < 0:
         raise ValueError(f"{name}.ema_start must be >= 0 (got {c.ema_start}).")
     if not 0.0 <= c.ema_decay <= 1.0:
@@ -111,6 +113,7 @@ class DiffuserTrainConfig:
     matmul_precision: Optional[str] = None  # jax.default_matmul_precision for float32 compute
     checkpoint_every: int = 10_000
     max_to_keep: int = 2
+    max_seconds: Optional[float] = None  # stop (with a checkpoint) once a call ends past this wall time
 
     def __post_init__(self):
         object.__setattr__(self, "dim_mults", tuple(int(m) for m in self.dim_mults))
@@ -192,6 +195,7 @@ class EnsembleTrainConfig:
     matmul_precision: Optional[str] = None
     checkpoint_every: int = 50_000
     max_to_keep: int = 2
+    max_seconds: Optional[float] = None  # stop (with a checkpoint) once a call ends past this wall time
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))

@@ -71,12 +71,15 @@ def run_loop(
     """Runs ``chunk`` until ``config.steps``, checkpointing every ``config.checkpoint_every`` and at the end.
 
     A chunk never crosses a checkpoint step, so a resumed run visits the same step boundaries.
+    With ``config.max_seconds`` the loop stops early, after a checkpoint, once a call ends past
+    that wall time; rerunning resumes it.
     Each host call appends ``{"step", "loss", "loss_last", "steps_per_s", ...}`` to
     ``workdir/log.jsonl``; the first record's rate includes compilation.
     """
     step = int(state.step)
     total = config.steps
     log_path = os.path.join(checkpointer.workdir, LOG_FILE)
+    started = time.perf_counter()
     bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not progress, dynamic_ncols=True)
     with open(log_path, "a") as log, precision_context(config.matmul_precision):
         while step < total:
@@ -101,8 +104,11 @@ def run_loop(
             log.flush()
             bar.update(n)
             bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['steps_per_s']:.1f}")
-            if step % config.checkpoint_every == 0 or step == total:
+            out_of_time = config.max_seconds is not None and time.perf_counter() - started > config.max_seconds
+            if step % config.checkpoint_every == 0 or step == total or out_of_time:
                 checkpointer.save(state, normalizer, meta)
+            if out_of_time:
+                break
     bar.close()
     return state
 
