@@ -20,9 +20,8 @@ import numpy as np
 import jaxplan.envs as envs
 from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
-from jaxplan.nets import EnsembleConfig, UnetConfig, make_ensemble, make_unet, predict
+from jaxplan.nets import EnsembleConfig, UnetConfig, make_ensemble, make_unet
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
-from jaxplan.planners.calibration import delta_grid
 
 
 def pd_policy(nu: int):
@@ -58,7 +57,8 @@ def rollout_table(batch: int, steps: int) -> None:
 
 def planner_table(batch: int, steps: int) -> None:
     """Part 2: DD vs Ensemble Action with tiny untrained networks on hopper."""
-    env = envs.make("hopper", episode_length=steps)
+    # Untrained planners make the hopper fall at once: keep episodes running for the accounting.
+    env = envs.make("hopper", episode_length=steps, terminate_when_unhealthy=False)
     d, a, h, k = env.observation_size, env.action_size, 16, 5
     unet = make_unet(UnetConfig(horizon=h, obs_dim=d, dim=16, dim_mults=(1, 2)))
     scfg = SamplerConfig(horizon=h, obs_dim=d, steps=k)
@@ -68,17 +68,23 @@ def planner_table(batch: int, steps: int) -> None:
     obs = np.asarray(traj["observations"])
     norm = fit_normalizer("gaussian", obs.reshape(-1, d))
     params = PlannerParams(unet.init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
-    _, u = predict(ecfg, params.ensemble, norm.normalize(obs[:-1]), norm.normalize(obs[1:]))
-    delta = float(np.quantile(np.asarray(u), 0.9))
     print(f"\n== hopper, {batch} episodes x {steps} steps: tiny UNTRAINED planners (H={h}, K={k}, M=5) ==")
-    print("   (returns are meaningless until trained checkpoints land; the compute accounting is real)")
-    print(f"{'planner':18s} {'return':>8s} {'replans/ep':>10s} {'saved NFE':>9s} {'denoiser rows':>13s} {'s/step':>8s}")
+    print("   (returns are meaningless until trained checkpoints land; the replanning and compute accounting are real)")
     cfg = PlannerConfig(horizon=h, nfe_per_plan=nfe_per_plan(scfg), chunk_fractions=(0.25, 1.0))
+    ea = envs.make_rollout(env, make_planner(sample, ecfg, cfg), steps)
+    # One batch, one threshold per episode: a delta sweep is a single jitted call.
+    grid = np.geomspace(0.5, 8.0, batch).astype(np.float32)
+    res = jax.block_until_ready(ea(jax.random.PRNGKey(3), batch, params._replace(delta=jnp.asarray(grid))))
+    sv = np.asarray(saved_nfe(res.policy_state))
+    print("delta sweep in one batch:", "  ".join(f"{d:.2f}->{x:.0%}" for d, x in zip(grid, sv)))
+    delta = float(grid[int(np.argmin(np.abs(sv - 0.85)))])
+    print(f"{'planner':18s} {'return':>8s} {'replans/ep':>10s} {'saved NFE':>9s} {'denoiser rows':>13s} {'s/step':>8s}")
     for label, method, dl in (("DD", "dd", 0.0), (f"EA (delta={delta:.3g})", "ensemble_action", delta), ("Static", "static", 0.0)):
-        run = envs.make_rollout(env, make_planner(sample, ecfg, cfg.replace(method=method), delta=dl), steps)
-        jax.block_until_ready(run(jax.random.PRNGKey(3), batch, params))  # compile
+        run = ea if method == "ensemble_action" else envs.make_rollout(env, make_planner(sample, ecfg, cfg.replace(method=method)), steps)
+        p = params._replace(delta=jnp.float32(dl))
+        jax.block_until_ready(run(jax.random.PRNGKey(3), batch, p))  # compile (EA's is already compiled)
         t0 = time.perf_counter()
-        res = jax.block_until_ready(run(jax.random.PRNGKey(4), batch, params))
+        res = jax.block_until_ready(run(jax.random.PRNGKey(4), batch, p))
         dt = time.perf_counter() - t0
         ps = res.policy_state
         print(

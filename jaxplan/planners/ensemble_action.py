@@ -60,6 +60,9 @@ class PlannerParams(NamedTuple):
     ensemble: Any  # stacked inverse-dynamics member parameters
     diffuser_normalizer: Any  # normaliser the diffuser's states live in
     ensemble_normalizer: Any  # normaliser of the ensemble's inputs
+    # Threshold(s) overriding make_planner's `delta` (scalar or [B]); passing it here lets one
+    # compiled rollout serve any threshold.
+    delta: Any = None
 
 
 @struct.dataclass
@@ -107,7 +110,7 @@ def make_planner(
         return PlannerState(
             plan=jnp.zeros((b, h, d), jnp.float32),
             index=jnp.full((b,), h, jnp.int32),
-            delta=jnp.broadcast_to(jnp.asarray(delta, jnp.float32), (b,)),
+            delta=jnp.broadcast_to(jnp.asarray(delta if params.delta is None else params.delta, jnp.float32), (b,)),
             steps=zi,
             replans=zi,
             last_u=jnp.zeros((b,), jnp.float32),

@@ -1,0 +1,111 @@
+"""Evaluate DD, Static, EA-MSE and EA-NLL with trained models: return, saved NFE, wall-clock.
+
+Usage:
+  python experiments/evaluate.py --env hopper --diffuser DD --ensemble-mse E1 --ensemble-nll E2 \
+      --delta-mse 0.1 --delta-nll 0.5 --episodes 50 --out DIR
+DD/E1/E2 are training workdirs or exported files (experiments/train_*.py --export). Writes
+DIR/evaluate.json and DIR/evaluate.png and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import time
+
+import jax
+import numpy as np
+
+import jaxplan.envs as envs
+from jaxplan.planners import saved_nfe
+from jaxplan.planners.build import load_models, planner_from_models
+
+
+def git_commit() -> str:
+    """The current git commit, or 'unknown'."""
+    try:
+        return subprocess.check_output(["git", "rev-parse", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def evaluate(env_name: str, models, method: str, delta: float, episodes: int, steps: int, seed: int) -> dict:
+    """One method over `episodes` parallel episodes: normalized return mean/SE, saved NFE, time."""
+    env = envs.make(env_name)
+    policy, params = planner_from_models(models, method, delta=delta)
+    run = envs.make_rollout(env, policy, steps)
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), episodes, params))
+    wall = time.perf_counter() - t0
+    score = envs.normalized_score(env_name, np.asarray(res.returns))
+    ps = res.policy_state
+    total_steps = int(np.sum(np.asarray(ps.steps)))
+    return {
+        "env": env_name, "method": method, "delta": float(delta), "episodes": episodes, "seed": seed,
+        "return_mean": float(score.mean()), "return_se": float(score.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0,
+        "saved_nfe": float(1.0 - np.sum(np.asarray(ps.replans)) / max(total_steps, 1)),
+        "saved_nfe_per_episode_mean": float(np.mean(np.asarray(saved_nfe(ps)))),
+        "denoiser_rows": int(ps.sampler_rows), "sampler_calls": int(ps.sampler_calls),
+        "env_steps": total_steps, "wall_seconds_incl_compile": wall,
+        "seconds_per_100_steps_incl_compile": 100 * wall / max(int(np.max(np.asarray(ps.steps))), 1),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="hopper", choices=envs.names())
+    ap.add_argument("--diffuser", required=True)
+    ap.add_argument("--ensemble-mse")
+    ap.add_argument("--ensemble-nll")
+    ap.add_argument("--delta-mse", type=float, default=0.1)
+    ap.add_argument("--delta-nll", type=float, default=0.5)
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--methods", nargs="+", default=["dd", "static", "ea_mse", "ea_nll"])
+    ap.add_argument("--out", default="out/evaluate")
+    args = ap.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    ens = {"ea_mse": args.ensemble_mse, "ea_nll": args.ensemble_nll}
+    base = args.ensemble_mse or args.ensemble_nll
+    if base is None:
+        raise SystemExit("need --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")
+    rows = []
+    for m in args.methods:
+        path = ens.get(m, base)
+        if path is None:
+            print(f"skipping {m}: no ensemble given")
+            continue
+        models = load_models(args.diffuser, path)
+        method = "ensemble_action" if m.startswith("ea") else m
+        delta = {"ea_mse": args.delta_mse, "ea_nll": args.delta_nll}.get(m, 0.0)
+        row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed)
+        row["method"] = m
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "args": vars(args)}
+    with open(os.path.join(args.out, "evaluate.json"), "w") as f:
+        json.dump({"meta": meta, "rows": rows}, f, indent=1)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for r in rows:
+        ax.errorbar(100 * r["saved_nfe"], r["return_mean"], yerr=r["return_se"], fmt="o", capsize=3, label=r["method"])
+    ax.set_xlabel("saved NFE (%)")
+    ax.set_ylabel("normalized return")
+    ax.set_title(f"{args.env}: {args.episodes} episodes")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out, "evaluate.png"), dpi=120)
+    print(f"{'method':8s} {'return':>14s} {'saved NFE':>9s} {'s/100 steps':>11s}")
+    for r in rows:
+        print(f"{r['method']:8s} {r['return_mean']:6.1f} ± {r['return_se']:5.1f} {r['saved_nfe']:9.1%} {r['seconds_per_100_steps_incl_compile']:11.3f}")
+
+
+if __name__ == "__main__":
+    main()

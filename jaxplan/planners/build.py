@@ -1,0 +1,53 @@
+"""Build a planner from trained checkpoints (Decision Diffuser + inverse-dynamics ensemble)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
+from jaxplan.envs.rollout import Policy
+from jaxplan.nets import make_unet
+from jaxplan.planners.ensemble_action import PlannerConfig, PlannerParams, make_planner
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadedModels:
+    """A diffuser and an ensemble read from disk, with what the planner needs to use them."""
+
+    diffuser_config: Any  # jaxplan.training.DiffuserTrainConfig
+    ensemble_config: Any  # jaxplan.training.EnsembleTrainConfig
+    params: PlannerParams
+
+
+def load_models(diffuser_path: str, ensemble_path: str) -> LoadedModels:
+    """Read a diffuser and an ensemble (workdirs or exported files) and check they agree."""
+    from jaxplan.training import load_diffuser, load_ensemble  # training pulls in orbax
+
+    dcfg, dparams, dnorm = load_diffuser(diffuser_path)
+    ecfg, eparams, enorm = load_ensemble(ensemble_path)
+    if dcfg.env != ecfg.env:
+        raise ValueError(f"diffuser {diffuser_path} is for {dcfg.env!r} but ensemble {ensemble_path} is for {ecfg.env!r}")
+    return LoadedModels(dcfg, ecfg, PlannerParams(dparams, eparams, dnorm, enorm))
+
+
+def planner_from_models(
+    models: LoadedModels,
+    method: str,
+    *,
+    delta: float = 0.0,
+    sampler: SamplerConfig | None = None,
+    chunk_fractions: tuple[float, ...] | None = None,
+    target_return: float = 0.9,
+) -> tuple[Policy, PlannerParams]:
+    """The batch policy for `method` ("dd", "static", "ensemble_action") and its params."""
+    dcfg = models.diffuser_config
+    scfg = sampler or SamplerConfig(horizon=dcfg.horizon, obs_dim=dcfg.obs_dim, steps=dcfg.diffusion_steps)
+    sample = make_sampler(make_unet(dcfg.unet_config).apply, make_schedule(scfg.steps), scfg)
+    pcfg = PlannerConfig(method=method, horizon=dcfg.horizon, target_return=target_return, nfe_per_plan=nfe_per_plan(scfg))
+    if chunk_fractions is not None:
+        pcfg = pcfg.replace(chunk_fractions=tuple(chunk_fractions))
+    elif method == "dd":
+        pcfg = pcfg.replace(chunk_fractions=(1.0,))  # DD samples every episode every step
+    policy = make_planner(sample, models.ensemble_config.ensemble_config, pcfg, delta=delta)
+    return policy, models.params
