@@ -56,7 +56,9 @@ def main(argv=None) -> int:
     snap_steps = [s["step"] for s in log["snapshots"]]
     device = str(jax.devices()[0].device_kind)
     manifest_path = args.policy_dir / "manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {"policies": []}
+    # Start from the policy dir's manifest, else the committed one (so --policy-dir $OUT merges).
+    source = manifest_path if manifest_path.exists() else POLICY_DIR / "manifest.json"
+    manifest = json.loads(source.read_text()) if source.exists() else {"policies": []}
     entries = [e for e in manifest["policies"] if not (e["env"] == args.env and e["level"] in args.levels)]
 
     for level in args.levels:

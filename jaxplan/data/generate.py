@@ -207,7 +207,7 @@ def _manifest_entry(manifest: dict[str, Any], env_name: str, level: str) -> dict
     """The manifest's entry for (env, level), or a clear error."""
     for entry in manifest.get("policies", []):
         if entry["env"] == env_name and entry["level"] == level:
-            if entry.get("status", "ready") != "ready":
+            if entry.get("status", "ready") not in ("ready", "below_target"):
                 raise FileNotFoundError(f"the {env_name} {level} policy is {entry['status']}: {entry.get('note', '')}")
             return entry
     raise FileNotFoundError(f"no committed {env_name} {level} policy in the manifest")
@@ -221,7 +221,8 @@ def _policy_part(env, env_name: str, level: str, steps: int, key, config: Genera
     policy = load_policy(Path(policy_dir) / entry["file"])
     data = collect(env, policy.act, policy.params, steps, key=key, batch_episodes=config.batch_episodes,
                    episode_length=config.episode_length, progress=progress)
-    return dataclasses.replace(data, metadata={"policy": entry["file"], "level": level})
+    meta = {"policy": entry["file"], "level": level, "policy_status": entry.get("status", "ready")}
+    return dataclasses.replace(data, metadata=meta)
 
 
 def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Path, progress) -> Dataset:
