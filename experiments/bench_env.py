@@ -88,8 +88,11 @@ def main() -> None:
     os.makedirs(args.out, exist_ok=True)
     rows = []
     for name in args.env:
-        rows.append(bench_gymnasium(name, args.gym_steps))
-        print(rows[-1], flush=True)
+        try:
+            rows.append(bench_gymnasium(name, args.gym_steps))
+            print(rows[-1], flush=True)
+        except ImportError as e:  # e.g. a GPU image without gymnasium's rendering deps
+            print(f"skipping the Gymnasium CPU row: {e}", flush=True)
         for b in args.batch:
             rows.append(bench_mjx(name, b, args.steps))
             print(rows[-1], flush=True)

@@ -76,6 +76,7 @@ def main() -> None:
     ap.add_argument("--dd-steps", type=int, nargs="+", default=[100, 10, 3], help="DD steps timed per batch size")
     ap.add_argument("--ea-steps", type=int, nargs="+", default=[1000, 200, 100], help="EA steps timed per batch size")
     ap.add_argument("--fractions", type=float, nargs="+", default=[1 / 16, 1 / 8, 1 / 4, 1.0])
+    ap.add_argument("--delta", type=float, default=None, help="skip calibration and use this threshold")
     ap.add_argument("--out", default="out/bench_planners")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
@@ -87,6 +88,18 @@ def main() -> None:
     print(f"device {dev}; U-Net params {n_params:,}; NFE per plan {nfe}", flush=True)
     pcfg = PlannerConfig(horizon=args.horizon, nfe_per_plan=nfe, chunk_fractions=tuple(args.fractions))
 
+    ap_delta = args.delta
+    if ap_delta is not None:
+        delta = ap_delta
+        print(f"delta given: {delta}", flush=True)
+    else:
+        delta = calibrate(env, sample, ecfg, pcfg, params, u_samples, args.target_saved)
+    rows = run_grid(args, env, sample, ecfg, pcfg, params, scfg, delta, n_params, dev)
+    write_table(args, rows)
+
+
+def calibrate(env, sample, ecfg, pcfg, params, u_samples, target_saved):
+    """Pick delta for a target saved NFE with one rollout over a grid of thresholds."""
     # Calibrate delta: one batch of 4 episodes per candidate threshold, 100 steps.
     grid = delta_grid(u_samples, 12)
     cal_b = 4 * len(grid)
@@ -95,9 +108,13 @@ def main() -> None:
     run = envs.make_rollout(env, make_planner(sample, ecfg, pcfg.replace(chunk_fractions=(1.0,)), delta=deltas), 100)
     cal = jax.block_until_ready(run(jax.random.PRNGKey(5), cal_b, params))
     saved = np.asarray(saved_nfe(cal.policy_state)).reshape(len(grid), 4).mean(1)
-    delta = pick_delta(grid, saved, args.target_saved)
+    delta = pick_delta(grid, saved, target_saved)
     print(f"calibration ({time.perf_counter() - t0:.1f}s): deltas {np.round(grid, 5).tolist()} saved {np.round(saved, 3).tolist()} -> delta {delta:.5f}", flush=True)
+    return delta
 
+
+def run_grid(args, env, sample, ecfg, pcfg, params, scfg, delta, n_params, dev):
+    """Time DD and EA at every batch size; rows written to --out as they come."""
     rows = []
     for i, b in enumerate(args.batch):
         for method, steps in (("dd", args.dd_steps[i]), ("ensemble_action", args.ea_steps[i])):
@@ -119,6 +136,11 @@ def main() -> None:
             print(json.dumps(row), flush=True)
             with open(os.path.join(args.out, "bench_planners.json"), "w") as f:
                 json.dump(rows, f, indent=1)
+    return rows
+
+
+def write_table(args, rows):
+    """The markdown summary: EA/DD ratio against the 1.5 (1 - saved) + 0.02 target."""
     lines = ["| B | method | s / env step | EA/DD | 1.5(1-saved)+0.02 | saved NFE | compile s | device |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         dd = next(x for x in rows if x["B"] == r["B"] and x["method"] == "dd")
