@@ -66,9 +66,18 @@ def test_configs_are_consistent():
 
 @pytest.mark.slow
 def test_tiny_ppo_run_snapshots_and_evals():
-    import jaxplan.envs as envs
+    # brax PPO's plumbing (snapshots, evals, act) on a toy env with hopper's sizes: the MJX hopper
+    # itself would spend minutes compiling PPO on a 2-core CI machine.
+    from toy_env import PointMass
 
-    env = envs.make("hopper", episode_length=None)
+    class Toy(PointMass):
+        observation_size, action_size = OBS, ACT
+
+        def __init__(self):
+            super().__init__(episode_length=10**9)
+            self.A = jnp.asarray(np.random.default_rng(1).normal(size=(OBS, ACT)), jnp.float32)
+
+    env = Toy()
     cfg = behavior.cpu_config(num_timesteps=400, num_envs=4, batch_size=4, num_minibatches=2, unroll_length=10,
                               num_updates_per_batch=1, num_evals=3, num_eval_envs=2, episode_length=20,
                               value_hidden_layer_sizes=(16,), policy_hidden_layer_sizes=(8,))

@@ -67,13 +67,14 @@ def test_termination_and_time_limit_kept_apart(hopper_run):
     assert np.all(lengths[[1, 3]] == LIMIT) and np.all(term[[1, 3]] == 0) and np.all(trunc[[1, 3]] == 1)
 
 
-def test_rollout_matches_step_loop(hopper_run):
+def test_rollout_matches_step_loop(hopper_run, env_fns):
     env, res = hopper_run
     traj = jax.tree.map(np.asarray, res.trajectory)
-    step = jax.jit(env.step)
+    # The session's compiled hopper step (1000-step limit): same dynamics within these 50 steps.
+    step = env_fns("hopper").step
     b = 1
-    s0 = jax.vmap(env.reset)(jax.random.split(jax.random.split(jax.random.PRNGKey(0))[0], 4))
-    s = jax.tree.map(lambda x: x[b], s0)
+    # make_rollout resets episode b with key b of split(first half of split(rng)).
+    s = env_fns("hopper").reset(jax.random.split(jax.random.split(jax.random.PRNGKey(0))[0], 4)[b])
     total = 0.0
     for t in range(int(res.lengths[b])):
         np.testing.assert_allclose(np.asarray(s.obs), traj["observations"][t, b], atol=1e-6)

@@ -17,7 +17,7 @@ class PointMass(Env):
     backend = "toy"
 
     def reset(self, rng):
-        x = jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0)
+        x = jax.random.uniform(rng, (self.observation_size,), minval=-1.0, maxval=1.0)
         zero = jnp.zeros(())
         info = {"step_count": jnp.zeros((), jnp.int32), "terminated": zero, "truncated": zero}
         return State(x, x, zero, zero, {}, info)
