@@ -38,7 +38,7 @@ def random_policy(nu: int):
 def rollout_table(batch: int, steps: int) -> None:
     """Part 1: batched rollouts of two simple policies on both environments."""
     print(f"\n== {batch} episodes x {steps} steps per row, one jitted lax.scan each ==")
-    print(f"{'env':9s} {'policy':7s} {'return':>16s} {'length':>7s} {'score':>7s} {'env-steps/s':>12s}")
+    print(f"{'env':9s} {'policy':7s} {'return':>16s} {'length':>7s} {'score':>7s} {'env-steps/s':>12s}  (masked steps included)")
     for name in envs.names():
         env = envs.make(name, episode_length=steps)
         for label, pol in (("random", random_policy(env.action_size)), ("PD", pd_policy(env.action_size))):
@@ -66,14 +66,15 @@ def planner_table(batch: int, steps: int) -> None:
     ecfg = EnsembleConfig(obs_dim=d, action_dim=a, members=5, hidden=(64, 64), head="nll")
     traj = envs.make_rollout(env, pd_policy(a), 50, keep_trajectory=True)(jax.random.PRNGKey(0), 16).trajectory
     obs = np.asarray(traj["observations"])
-    norm = fit_normalizer("gaussian", obs.reshape(-1, d))
+    norm = fit_normalizer("cdf", obs.reshape(-1, d))  # bounded inputs: bounded uncertainty
     params = PlannerParams(unet.init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
     print(f"\n== hopper, {batch} episodes x {steps} steps: tiny UNTRAINED planners (H={h}, K={k}, M=5) ==")
     print("   (returns are meaningless until trained checkpoints land; the replanning and compute accounting are real)")
     cfg = PlannerConfig(horizon=h, nfe_per_plan=nfe_per_plan(scfg), chunk_fractions=(0.25, 1.0))
     ea = envs.make_rollout(env, make_planner(sample, ecfg, cfg), steps)
     # One batch, one threshold per episode: a delta sweep is a single jitted call.
-    grid = np.geomspace(0.5, 8.0, batch).astype(np.float32)
+    # Untrained NLL members on CDF-normalised inputs give u in about [0.7, 1.0] (measured).
+    grid = np.linspace(0.75, 1.05, batch).astype(np.float32)
     res = jax.block_until_ready(ea(jax.random.PRNGKey(3), batch, params._replace(delta=jnp.asarray(grid))))
     sv = np.asarray(saved_nfe(res.policy_state))
     print("delta sweep in one batch:", "  ".join(f"{d:.2f}->{x:.0%}" for d, x in zip(grid, sv)))
