@@ -54,27 +54,34 @@ def env_sizes(env: str) -> tuple[int, int]:
     return OBSERVATION_SIZES[env], ACTION_SIZES[env]
 
 
-def _check_common(c: Any) -> None:
-    """Checks the optimisation / loop fields shared by both configs."""
+def check_loop_fields(c: Any) -> None:
+    """Checks the loop / optimiser fields every training config has (DD, ensemble, DT)."""
     name = type(c).__name__
-    positive = ("batch_size", "steps", "steps_per_call", "checkpoint_every", "max_to_keep", "ema_every")
-    for field in positive:
+    for field in ("batch_size", "steps", "steps_per_call", "checkpoint_every", "max_to_keep"):
         if getattr(c, field) < 1:
             raise ValueError(f"{name}.{field} must be >= 1 (got {getattr(c, field)}).")
     if c.max_seconds is not None and c.max_seconds < 0:
         raise ValueError(f"{name}.max_seconds must be >= 0 or None (got {c.max_seconds}).")
-    if c.ema_start < 0:
-        raise ValueError(f"{name}.ema_start must be >= 0 (got {c.ema_start}).")
-    if not 0.0 <= c.ema_decay <= 1.0:
-        raise ValueError(f"{name}.ema_decay must be in [0, 1] (got {c.ema_decay}).")
     if not c.learning_rate > 0:
         raise ValueError(f"{name}.learning_rate must be > 0 (got {c.learning_rate}).")
     if c.normalizer not in NORMALIZERS:
         raise ValueError(f"{name}.normalizer must be one of {NORMALIZERS} (got {c.normalizer!r}).")
-    if c.compute_dtype not in COMPUTE_DTYPES:
-        raise ValueError(f"{name}.compute_dtype must be one of {COMPUTE_DTYPES} (got {c.compute_dtype!r}).")
     if c.matmul_precision not in MATMUL_PRECISIONS:
         raise ValueError(f"{name}.matmul_precision must be one of {MATMUL_PRECISIONS} (got {c.matmul_precision!r}).")
+
+
+def _check_common(c: Any) -> None:
+    """Checks the fields shared by the DD and ensemble configs: the loop, EMA and compute dtype."""
+    name = type(c).__name__
+    check_loop_fields(c)
+    if c.ema_every < 1:
+        raise ValueError(f"{name}.ema_every must be >= 1 (got {c.ema_every}).")
+    if c.ema_start < 0:
+        raise ValueError(f"{name}.ema_start must be >= 0 (got {c.ema_start}).")
+    if not 0.0 <= c.ema_decay <= 1.0:
+        raise ValueError(f"{name}.ema_decay must be in [0, 1] (got {c.ema_decay}).")
+    if c.compute_dtype not in COMPUTE_DTYPES:
+        raise ValueError(f"{name}.compute_dtype must be one of {COMPUTE_DTYPES} (got {c.compute_dtype!r}).")
 
 
 @dataclasses.dataclass(frozen=True)

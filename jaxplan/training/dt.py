@@ -32,7 +32,7 @@ from flax import struct
 from jaxplan.data import Dataset, Normalizer
 from jaxplan.nets.transformer import GPTConfig, make_dt_network
 from jaxplan.training.checkpoint import dataset_fingerprint, export_model, make_meta
-from jaxplan.training.config import MATMUL_PRECISIONS, NORMALIZERS, _from_dict, compile_key, env_sizes
+from jaxplan.training.config import _from_dict, check_loop_fields, compile_key, env_sizes
 from jaxplan.training.loop import check_dataset, load_model, read_meta, train_model
 from jaxplan.training.train_state import TrainState, create_train_state, scan_steps
 
@@ -83,24 +83,16 @@ class DTTrainConfig:
 
     def __post_init__(self):
         env_sizes(self.env)  # ValueError for an unknown env
-        positive = ("context", "batch_size", "steps", "steps_per_call", "checkpoint_every", "max_to_keep")
-        for name in positive + ("warmup_steps",):
-            low = 0 if name == "warmup_steps" else 1
-            if getattr(self, name) < low:
-                raise ValueError(f"DTTrainConfig.{name} must be >= {low} (got {getattr(self, name)}).")
-        for name in ("learning_rate", "rtg_scale", "grad_clip"):
+        check_loop_fields(self)
+        if self.context < 1:
+            raise ValueError(f"DTTrainConfig.context must be >= 1 (got {self.context}).")
+        if self.warmup_steps < 0:
+            raise ValueError(f"DTTrainConfig.warmup_steps must be >= 0 (got {self.warmup_steps}).")
+        for name in ("rtg_scale", "grad_clip"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"DTTrainConfig.{name} must be > 0 (got {getattr(self, name)}).")
         if self.weight_decay < 0:
             raise ValueError(f"DTTrainConfig.weight_decay must be >= 0 (got {self.weight_decay}).")
-        if self.normalizer not in NORMALIZERS:
-            raise ValueError(f"DTTrainConfig.normalizer must be one of {NORMALIZERS} (got {self.normalizer!r}).")
-        if self.matmul_precision not in MATMUL_PRECISIONS:
-            raise ValueError(
-                f"DTTrainConfig.matmul_precision must be one of {MATMUL_PRECISIONS} (got {self.matmul_precision!r})."
-            )
-        if self.max_seconds is not None and self.max_seconds < 0:
-            raise ValueError(f"DTTrainConfig.max_seconds must be >= 0 or None (got {self.max_seconds}).")
         self.gpt_config  # validates the network settings
 
     def replace(self, **changes) -> "DTTrainConfig":
