@@ -1,6 +1,7 @@
 """Benchmark: env-steps/s of the batched MJX env vs Gymnasium's CPU env in a Python loop.
 
-Usage: python experiments/bench_env.py [--env hopper] [--batch 1 64 1024 8192] [--steps 1000] [--out DIR]
+Usage: python experiments/bench_env.py [--env hopper] [--batch 1 64 1024 8192] [--steps 1000]
+       [--ls-iterations 8 0] [--no-gym] [--out DIR] [--tag NAME]
 Writes a JSON list and a markdown table (with the device each row ran on) to --out.
 """
 
@@ -36,9 +37,9 @@ def device_name() -> str:
     return d.device_kind if d.platform == "gpu" else cpu_name()
 
 
-def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2) -> dict:
+def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrides) -> dict:
     """Steps/s of `steps` jitted, vmapped env steps with uniform random actions."""
-    env = envs.make(name, episode_length=None)
+    env = envs.make(name, episode_length=None, **env_overrides)
     pol = envs.per_episode_policy(
         lambda p, o, k: jax.random.uniform(k, (env.action_size,), minval=-1.0, maxval=1.0)
     )
@@ -54,6 +55,8 @@ def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2) -> dict:
     return {
         "env": name, "impl": "mjx", "B": batch, "steps": steps, "seconds": best,
         "steps_per_s": batch * steps / best, "first_call_s": compile_s, "device": device_name(),
+        "ls_iterations": int(env.mj_model.opt.ls_iterations), "solver_iterations": int(env.mj_model.opt.iterations),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 
 
@@ -84,27 +87,40 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1000, help="env steps per timed rollout")
     ap.add_argument("--gym-steps", type=int, default=20000)
     ap.add_argument("--out", default="out/bench_env")
+    ap.add_argument("--ls-iterations", type=int, nargs="+", default=[8],
+                    help="line-search caps to time (0: the XML's own, 50)")
+    ap.add_argument("--no-gym", action="store_true", help="skip the Gymnasium CPU row")
+    ap.add_argument("--tag", default="", help="suffix of the output file names")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     rows = []
+    stem = os.path.join(args.out, "bench_env" + (f"_{args.tag}" if args.tag else ""))
+
+    def write():  # after every row, so a run cut short keeps what it measured
+        with open(stem + ".json", "w") as f:
+            json.dump(rows, f, indent=1)
+        lines = ["| env | implementation | ls iters | B | env-steps/s | first call (compile) s | device |",
+                 "|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['env']} | {r['impl']} | {r.get('ls_iterations', '-')} | {r['B']} | "
+                         f"{r['steps_per_s']:,.0f} | {r['first_call_s']:.1f} | {r['device']} |")
+        with open(stem + ".md", "w") as f:
+            f.write("\n".join(lines) + "\n")
+        return "\n".join(lines)
+
     for name in args.env:
-        try:
-            rows.append(bench_gymnasium(name, args.gym_steps))
-            print(rows[-1], flush=True)
-        except ImportError as e:  # e.g. a GPU image without gymnasium's rendering deps
-            print(f"skipping the Gymnasium CPU row: {e}", flush=True)
-        for b in args.batch:
-            rows.append(bench_mjx(name, b, args.steps))
-            print(rows[-1], flush=True)
-    with open(os.path.join(args.out, "bench_env.json"), "w") as f:
-        json.dump(rows, f, indent=1)
-    lines = ["| env | implementation | B | env-steps/s | first call (compile) s | device |", "|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['env']} | {r['impl']} | {r['B']} | {r['steps_per_s']:,.0f} | {r['first_call_s']:.1f} | {r['device']} |")
-    table = "\n".join(lines)
-    with open(os.path.join(args.out, "bench_env.md"), "w") as f:
-        f.write(table + "\n")
-    print(table)
+        if not args.no_gym:
+            try:
+                rows.append(bench_gymnasium(name, args.gym_steps))
+                print(rows[-1], flush=True)
+            except ImportError as e:  # e.g. a GPU image without gymnasium's rendering deps
+                print(f"skipping the Gymnasium CPU row: {e}", flush=True)
+        for ls in args.ls_iterations:
+            for b in args.batch:
+                rows.append(bench_mjx(name, b, args.steps, ls_iterations=ls or None))
+                print(rows[-1], flush=True)
+                write()
+    print(write())
 
 
 if __name__ == "__main__":

@@ -124,6 +124,9 @@ def main() -> None:
     p.add_argument("--steps-per-call", type=int, default=None)
     p.add_argument("--calls", type=int, default=None)
     p.add_argument("--parts", default="diffusion,ensemble,sampling", help="comma list of diffusion, ensemble, sampling")
+    p.add_argument("--batches", type=int, nargs="+", default=[32, 256], help="diffusion training batch sizes")
+    p.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=DTYPES)
+    p.add_argument("--sample-batches", type=int, nargs="+", default=[1, 100], help="plan-sampling batch sizes")
     args = p.parse_args()
     parts = set(args.parts.split(","))
     if parts - {"diffusion", "ensemble", "sampling"}:
@@ -166,21 +169,30 @@ def main() -> None:
         "bfloat16": matmul_rate(n, "bfloat16", None, repeats),
     }
     print(json.dumps(result["matmul_flops_per_s"]), flush=True)
+    os.makedirs(args.out, exist_ok=True)
+
+    def save() -> None:  # after every measurement, so a run cut short keeps what it measured
+        with open(os.path.join(args.out, "bench_training.json"), "w") as f:
+            json.dump(result, f, indent=2)
+        with open(os.path.join(args.out, "bench_training.md"), "w") as f:
+            f.write(markdown(result))
 
     result["diffusion_train"] = {}
-    for batch in (32, 256) if "diffusion" in parts else ():
-        for dtype in DTYPES:
+    for batch in args.batches if "diffusion" in parts else ():
+        for dtype in args.dtypes:
             cfg = dd_base.replace(batch_size=batch, compute_dtype=dtype)
             r = bench_train(diffuser_chunk(cfg), init_diffuser_state(cfg), windows, spc, calls)
             result["diffusion_train"][f"b{batch}_{dtype}"] = r
             print(f"diffusion batch {batch} {dtype}: {json.dumps(r)}", flush=True)
+            save()
 
     result["ensemble_train"] = {}
-    for dtype in DTYPES if "ensemble" in parts else ():
+    for dtype in args.dtypes if "ensemble" in parts else ():
         cfg = ens_base.replace(compute_dtype=dtype)
         r = bench_train(ensemble_chunk(cfg), init_ensemble_state(cfg), transitions, spc * 10, calls)
         result["ensemble_train"][dtype] = r
         print(f"ensemble {dtype}: {json.dumps(r)}", flush=True)
+        save()
 
     flops_fwd = unet_forward_flops(ucfg, batch=1) if "sampling" in parts else None
     result["unet_forward_flops_b1"] = flops_fwd
@@ -189,11 +201,11 @@ def main() -> None:
     net = make_unet(ucfg)
     params = net.init(jax.random.key(0))
     result["sampling"] = {}
-    for dtype in DTYPES if "sampling" in parts else ():
+    for dtype in args.dtypes if "sampling" in parts else ():
         sample = jax.jit(make_sampler(mixed_precision(net.apply, dtype), make_schedule(scfg.steps), scfg))
         p_cast = cast_floating(params, jnp.dtype(dtype))  # cast once, outside the K-step scan
         rate = result["matmul_flops_per_s"]["bfloat16" if dtype == "bfloat16" else "float32_default"]
-        for b in (1, 100):
+        for b in args.sample_batches:
             obs = jnp.zeros((b, ucfg.obs_dim), jnp.float32)
             lat = float(np.median(timed(lambda: sample(p_cast, jax.random.key(1), obs, 0.9), repeats)))
             flops = None if flops_fwd is None else flops_fwd * nfe * b
@@ -206,12 +218,9 @@ def main() -> None:
                 "latency_over_floor": None if floor is None else lat / floor,
             }
             print(f"sampling B={b} {dtype}: {json.dumps(result['sampling'][f'b{b}_{dtype}'])}", flush=True)
+            save()
 
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "bench_training.json"), "w") as f:
-        json.dump(result, f, indent=2)
-    with open(os.path.join(args.out, "bench_training.md"), "w") as f:
-        f.write(markdown(result))
+    save()
     print(markdown(result))
 
 
@@ -229,13 +238,13 @@ def markdown(r: dict[str, Any]) -> str:
         "| training | dtype | steps/s | loss, first call | loss after all steps (steps) |",
         "|---|---|---|---|---|",
     ]
-    for key, v in r["diffusion_train"].items():
+    for key, v in r.get("diffusion_train", {}).items():
         b, dtype = key.split("_", 1)
         lines.append(
             f"| diffusion, batch {b[1:]} | {dtype} | {v['steps_per_s']:.1f} | {v['loss_first_call']:.4f} | "
             f"{v['loss_last_call']:.4f} ({v['steps']}) |"
         )
-    for dtype, v in r["ensemble_train"].items():
+    for dtype, v in r.get("ensemble_train", {}).items():
         lines.append(
             f"| ensemble, batch {r['ensemble']['batch']} | {dtype} | {v['steps_per_s']:.1f} | "
             f"{v['loss_first_call']:.4f} | {v['loss_last_call']:.4f} ({v['steps']}) |"
@@ -245,7 +254,7 @@ def markdown(r: dict[str, Any]) -> str:
         f"| sampling (K = {r['sampling_steps']}, guided) | dtype | latency | FLOPs / plan | floor | latency / floor |",
         "|---|---|---|---|---|---|",
     ]
-    for key, v in r["sampling"].items():
+    for key, v in r.get("sampling", {}).items():
         b, dtype = key.split("_", 1)
         fl = "n/a" if v["flops_per_plan"] is None else f"{v['flops_per_plan'] / 1e9:.3g} GFLOP"
         floor = "n/a" if v["floor_s"] is None else f"{v['floor_s'] * 1e3:.2f} ms"

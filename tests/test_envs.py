@@ -24,6 +24,16 @@ def test_sizes_and_model_options(name, obs, act, nq, nv):
     assert env.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     assert env.dt == pytest.approx(0.008)
     assert "v5" not in env.config.xml_file
+    # Solver: the XML's iteration cap, the line search capped at the config's 8 steps.
+    assert env.mj_model.opt.iterations == 100 and env.mj_model.opt.ls_iterations == 8
+    assert env.sys.opt.ls_iterations == 8
+
+
+def test_solver_caps_override_and_validation():
+    env = envs.make("hopper", solver_iterations=12, ls_iterations=None)
+    assert env.mj_model.opt.iterations == 12 and env.mj_model.opt.ls_iterations == 50
+    with pytest.raises(ValueError, match="ls_iterations must be >= 1"):
+        envs.make("hopper", ls_iterations=0)
 
 
 def test_reset_noise_and_reset_to(env_fns):

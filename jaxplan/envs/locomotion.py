@@ -51,6 +51,13 @@ class LocomotionConfig:
     velocity_clip: float = 10.0
     # Time limit in env steps; None leaves it to a wrapper (e.g. brax's EpisodeWrapper).
     episode_length: int | None = 1000
+    # Constraint-solver caps; None keeps the XML's (100 iterations, 50 line-search steps).
+    # MJX runs every line search as a fixed-length scan of `ls_iterations` steps (no early
+    # exit), which dominates a GPU step's latency. On these models MJX's float32 line search
+    # never needs more than 4 steps: with 8, hopper trajectories are bit-identical to 50
+    # and walker2d ones agree to 2e-4 after 100 steps (docs/benchmarks.md).
+    solver_iterations: int | None = None
+    ls_iterations: int | None = 8
 
 
 class LocomotionEnv(Env):
@@ -68,6 +75,11 @@ class LocomotionEnv(Env):
         self.name = name
         self.config = config
         self.mj_model = mujoco.MjModel.from_xml_path(gymnasium_asset(config.xml_file))
+        for field, value in (("iterations", config.solver_iterations), ("ls_iterations", config.ls_iterations)):
+            if value is not None:
+                if int(value) < 1:
+                    raise ValueError(f"{name}: {field} must be >= 1, got {value}")
+                setattr(self.mj_model.opt, field, int(value))
         self.sys = mjx.put_model(self.mj_model)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         self._init_qvel = jnp.zeros(self.mj_model.nv, dtype=jnp.float32)
