@@ -2,7 +2,7 @@
 
 Usage:
   python experiments/evaluate.py --env hopper --diffuser DD --ensemble-mse E1 --ensemble-nll E2 \
-      --delta-mse 0.1 --delta-nll 0.5 --episodes 50 --out DIR
+      --delta-mse 0.1 --delta-nll auto --episodes 50 --out DIR
 DD/E1/E2 are training workdirs or exported files (experiments/train_*.py --export). Writes
 DIR/evaluate.json and DIR/evaluate.png and prints a table.
 """
@@ -53,14 +53,37 @@ def evaluate(env_name: str, models, method: str, delta: float, episodes: int, st
     }
 
 
+def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[float, dict]:
+    """EA's delta for a target saved NFE: a 100-step rollout over a grid of thresholds (4 episodes
+    each, on `seed`, apart from the reported seeds), the grid from the ensemble's uncertainty on
+    a random-action rollout."""
+    from jaxplan.nets import predict
+    from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
+
+    env = envs.make(env_name)
+    a = env.action_size
+    pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (a,), minval=-1, maxval=1))
+    o = np.asarray(envs.make_rollout(env, pol, 50, keep_trajectory=True)(jax.random.PRNGKey(seed), 8).trajectory["observations"])
+    n = models.params.ensemble_normalizer
+    d = o.shape[-1]
+    _, u = predict(models.ensemble_config.ensemble_config, models.params.ensemble,
+                   n.normalize(o[:-1].reshape(-1, d)), n.normalize(o[1:].reshape(-1, d)))
+    grid = delta_grid(np.asarray(u), 12)
+    policy, params = planner_from_models(models, "ensemble_action", delta=0.0, chunk_fractions=(1.0,))
+    delta, saved = calibrate_by_rollout(env, policy, params, grid, target_saved, seed=seed)
+    return delta, {"grid": grid.tolist(), "saved": saved.tolist(), "target_saved": target_saved, "seed": seed}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="hopper", choices=envs.names())
     ap.add_argument("--diffuser", required=True)
     ap.add_argument("--ensemble-mse")
     ap.add_argument("--ensemble-nll")
-    ap.add_argument("--delta-mse", type=float, default=0.1)
-    ap.add_argument("--delta-nll", type=float, default=0.5)
+    ap.add_argument("--delta-mse", default="0.1", help="EA-MSE threshold, or 'auto': calibrated to --target-saved")
+    ap.add_argument("--delta-nll", default="0.5", help="EA-NLL threshold, or 'auto'")
+    ap.add_argument("--target-saved", type=float, default=0.9, help="saved-NFE target of 'auto' thresholds")
+    ap.add_argument("--dataset-name", default="", help="label of the training dataset, for the results")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
@@ -80,14 +103,20 @@ def main() -> None:
             continue
         models = load_models(args.diffuser, path)
         method = "ensemble_action" if m.startswith("ea") else m
-        delta = {"ea_mse": args.delta_mse, "ea_nll": args.delta_nll}.get(m, 0.0)
+        delta_arg = {"ea_mse": args.delta_mse, "ea_nll": args.delta_nll}.get(m, "0")
+        calibration = None
+        if delta_arg == "auto":
+            delta, calibration = calibrate(args.env, models, args.target_saved, args.seed + 10_000)
+            print(f"{m}: delta {delta:.5g} calibrated for {args.target_saved:.0%} saved NFE on seeds apart from the reported ones", flush=True)
+        else:
+            delta = float(delta_arg)
         row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed)
-        row["method"] = m
+        row.update(method=m, dataset=args.dataset_name, calibration=calibration)
         rows.append(row)
         print(json.dumps(row), flush=True)
-    meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "args": vars(args)}
-    with open(os.path.join(args.out, "evaluate.json"), "w") as f:
-        json.dump({"meta": meta, "rows": rows}, f, indent=1)
+        meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "args": vars(args)}
+        with open(os.path.join(args.out, "evaluate.json"), "w") as f:  # after every method
+            json.dump({"meta": meta, "rows": rows}, f, indent=1)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -123,3 +123,31 @@ def test_sharded_rollout_equals_one_device():
     np.testing.assert_allclose(one["returns"], four["returns"], rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(one["obs"], four["obs"], rtol=1e-5, atol=1e-4)  # same math, separately compiled
     assert len(one["returns"]) == 6  # 6 episodes on 4 devices: padded to 8, padding dropped
+
+
+def test_stepper_pieces_equal_one_call_rollout():
+    from toy_env import PointMass
+
+    env = PointMass(episode_length=9)
+
+    def init(params, obs, rng):
+        return jnp.zeros(obs.shape[0])
+
+    def step(params, s, obs, active, rng):  # stochastic, stateful: order and keys must match
+        a = jax.vmap(lambda k: jax.random.normal(k, (2,)))(rng) - obs[:, :2]
+        return a, s + active * a[:, 0]
+
+    pol = envs.Policy(init, step)
+    whole = envs.make_rollout(env, pol, 12)(jax.random.PRNGKey(3), 5)
+    start, advance = envs.make_stepper(env, pol, 4)
+    reset_key, run_key = jax.random.split(jax.random.PRNGKey(3))
+    state = jax.vmap(env.reset)(jax.random.split(reset_key, 5))
+    carry = jax.jit(start)(None, state, jax.random.split(run_key, 5))
+    adv = jax.jit(advance)
+    for _ in range(3):
+        carry, _ = adv(None, carry)
+    pieces = envs.result_of(carry)
+    np.testing.assert_allclose(pieces.returns, whole.returns, rtol=1e-6)
+    np.testing.assert_array_equal(pieces.lengths, whole.lengths)
+    np.testing.assert_array_equal(pieces.lengths, np.full(5, 9))  # the time limit stops them all
+    np.testing.assert_allclose(pieces.policy_state, whole.policy_state, rtol=1e-6)

@@ -6,7 +6,16 @@ from typing import Callable
 
 from jaxplan.envs.hopper import Hopper
 from jaxplan.envs.locomotion import LocomotionConfig, LocomotionEnv, gymnasium_asset
-from jaxplan.envs.rollout import Policy, RolloutResult, make_rollout, per_episode_policy, rollout
+from jaxplan.envs.rollout import (
+    Policy,
+    RolloutCarry,
+    RolloutResult,
+    make_rollout,
+    make_stepper,
+    per_episode_policy,
+    result_of,
+    rollout,
+)
 from jaxplan.envs.scores import REF_MAX_SCORE, REF_MIN_SCORE, normalized_score
 from jaxplan.envs.walker2d import Walker2d
 
@@ -38,10 +47,13 @@ __all__ = [
     "LocomotionConfig",
     "LocomotionEnv",
     "Policy",
+    "RolloutCarry",
     "RolloutResult",
     "Walker2d",
     "gymnasium_asset",
     "make",
+    "make_stepper",
+    "result_of",
     "make_rollout",
     "names",
     "normalized_score",

@@ -63,35 +63,68 @@ def _tree_where(pred: jax.Array, a, b):
     return jax.tree.map(sel, a, b)
 
 
-def _scan_rollout(env: Env, policy: Policy, num_steps: int, keep_trajectory: bool):
-    """The jittable body: (params, env_state [B], policy_state, keys [B]) -> RolloutResult."""
+class RolloutCarry(NamedTuple):
+    """A rollout between two pieces: everything `advance` needs to go on."""
+
+    env_state: State  # [B] env states (finished episodes frozen at their last state)
+    policy_state: Any  # the policy's state
+    keys: jax.Array  # [B] per-episode keys
+    active: jax.Array  # [B] bool, False once the episode ended
+    returns: jax.Array  # [B] rewards summed so far
+    lengths: jax.Array  # [B] env steps taken so far
+
+
+def make_stepper(env: Env, policy: Policy, num_steps: int, keep_trajectory: bool = False):
+    """`(start, advance)`: a rollout run `num_steps` at a time, for timing or watching it go.
+
+    ``start(params, env_state [B], keys [B]) -> RolloutCarry`` initialises the policy;
+    ``advance(params, carry) -> (carry, trajectory or None)`` runs `num_steps` env steps in one
+    `lax.scan`. Pieces chained this way give exactly the one-call rollout of the same total
+    length (`make_rollout` is one `start` plus one `advance`). Both are pure; jit them.
+    """
     vstep = jax.vmap(env.step)
 
-    def run(params, env_state: State, keys: jax.Array):
+    def start(params, env_state: State, keys: jax.Array) -> RolloutCarry:
         keys, init_keys = _split_each(keys)
         policy_state = policy.init(params, env_state.obs, init_keys)
         b = env_state.obs.shape[0]
-        zeros = jnp.zeros((b,), jnp.float32)
-        carry0 = (env_state, policy_state, keys, jnp.ones((b,), bool), zeros, jnp.zeros((b,), jnp.int32))
+        return RolloutCarry(env_state, policy_state, keys, jnp.ones((b,), bool), jnp.zeros((b,), jnp.float32), jnp.zeros((b,), jnp.int32))
 
-        def body(carry, _):
-            state, pstate, keys, active, ret, length = carry
-            keys, step_keys = _split_each(keys)
-            actions, pstate = policy.step(params, pstate, state.obs, active, step_keys)
-            nstate = vstep(state, actions)
-            reward = jnp.where(active, nstate.reward, 0.0)
-            out = None
-            if keep_trajectory:
-                out = {"observations": state.obs, "actions": actions, "rewards": reward, "active": active}
-            # A finished episode stays frozen at its last state and collects nothing more.
-            nstate = _tree_where(active, nstate, state)
-            ret = ret + reward
-            length = length + active.astype(jnp.int32)
-            active = active & (nstate.done == 0)
-            return (nstate, pstate, keys, active, ret, length), out
+    def body(params, carry: RolloutCarry, _):
+        state, pstate, keys, active, ret, length = carry
+        keys, step_keys = _split_each(keys)
+        actions, pstate = policy.step(params, pstate, state.obs, active, step_keys)
+        nstate = vstep(state, actions)
+        reward = jnp.where(active, nstate.reward, 0.0)
+        out = None
+        if keep_trajectory:
+            out = {"observations": state.obs, "actions": actions, "rewards": reward, "active": active}
+        # A finished episode stays frozen at its last state and collects nothing more.
+        nstate = _tree_where(active, nstate, state)
+        ret = ret + reward
+        length = length + active.astype(jnp.int32)
+        active = active & (nstate.done == 0)
+        return RolloutCarry(nstate, pstate, keys, active, ret, length), out
 
-        (state, pstate, _, _, ret, length), traj = jax.lax.scan(body, carry0, None, length=num_steps)
-        return RolloutResult(ret, length, state.info["terminated"], state.info["truncated"], pstate, traj)
+    def advance(params, carry: RolloutCarry):
+        return jax.lax.scan(lambda c, x: body(params, c, x), carry, None, length=num_steps)
+
+    return start, advance
+
+
+def result_of(carry: RolloutCarry, trajectory: dict[str, jax.Array] | None = None) -> RolloutResult:
+    """The `RolloutResult` of a rollout that has reached `carry`."""
+    info = carry.env_state.info
+    return RolloutResult(carry.returns, carry.lengths, info["terminated"], info["truncated"], carry.policy_state, trajectory)
+
+
+def _scan_rollout(env: Env, policy: Policy, num_steps: int, keep_trajectory: bool):
+    """The jittable body: (params, env_state [B], keys [B]) -> RolloutResult."""
+    start, advance = make_stepper(env, policy, num_steps, keep_trajectory)
+
+    def run(params, env_state: State, keys: jax.Array):
+        carry, traj = advance(params, start(params, env_state, keys))
+        return result_of(carry, traj)
 
     return run
 

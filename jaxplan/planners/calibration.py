@@ -36,3 +36,36 @@ def pick_delta(deltas: np.ndarray, saved: np.ndarray, target_saved: float) -> fl
         return float(d[hi])
     w = (target_saved - s[lo]) / (s[hi] - s[lo])
     return float(d[lo] + w * (d[hi] - d[lo]))
+
+
+def calibrate_by_rollout(
+    env,
+    policy,
+    params,
+    grid: np.ndarray,
+    target_saved: float,
+    *,
+    episodes_per_delta: int = 4,
+    steps: int = 100,
+    seed: int = 0,
+) -> tuple[float, np.ndarray]:
+    """Delta for a target saved NFE from one batched rollout over a grid of thresholds.
+
+    `policy` is an Ensemble Action planner that reads its threshold from `params.delta`
+    (a `PlannerParams`); every grid value gets `episodes_per_delta` episodes of `steps` steps,
+    all in one call. Use seeds apart from the reported ones. Returns (delta, saved per grid value).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from jaxplan.envs.rollout import make_rollout
+    from jaxplan.planners.ensemble_action import saved_nfe
+
+    grid = np.asarray(grid, np.float64)
+    if grid.ndim != 1 or grid.size == 0:
+        raise ValueError("grid must be a non-empty 1-D array of thresholds")
+    deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
+    run = make_rollout(env, policy, steps)
+    res = run(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas))
+    saved = np.asarray(saved_nfe(res.policy_state)).reshape(grid.size, episodes_per_delta).mean(1)
+    return pick_delta(grid, saved, target_saved), saved

@@ -1,0 +1,305 @@
+"""Wall-clock of DT, DD and Ensemble Action on MJX: the paper's Table II, Figure 3, and batched runs.
+
+  python experiments/timing.py --env hopper --out DIR                       # paper-size nets, random weights
+  python experiments/timing.py --env hopper --diffuser DD --ensemble E --dt DT --delta 0.1 --out DIR
+
+- Table II: seconds to generate the first 100 env steps of one episode (B = 1) for DT, DD and EA
+  (DD's and EA's read off their Figure 3 episodes).
+- Figure 3: env steps against wall-clock for one 1000-step episode of DD and EA, run in pieces
+  of --chunk steps (the time of each piece is measured; chaining pieces gives the same episode as
+  one call). EA's episode is also timed as one call. Compile time is measured apart.
+- Batched: seconds per env step of DD and EA at each --batch (compute follows the replanning:
+  EA runs the denoiser only for the episodes that need a plan).
+Untrained networks make the robot fall, so episodes keep running past unhealthy states
+(`terminate_when_unhealthy=False`) and every step is timed; with checkpoints the real task's
+termination is kept unless --no-termination is given. Without --delta, EA's threshold is
+calibrated on a short rollout (seeds apart from the timed ones) to --target-saved.
+
+Writes DIR/episode_timing.json, DIR/batched_timing.json, DIR/table2.json, DIR/figure3.png and
+DIR/timing.md; every file is rewritten after each measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxplan.envs as envs
+from jaxplan.data import fit_normalizer
+from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
+from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
+from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
+from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
+from jaxplan.planners.dt import DTParams, RewardInObs, TARGET_RETURNS, make_dt_policy
+
+
+def device_name() -> str:
+    """The accelerator's name, or 'CPU'."""
+    d = jax.devices()[0]
+    return d.device_kind if d.platform != "cpu" else "CPU"
+
+
+def git_commit() -> str:
+    """The current git commit, or 'unknown'."""
+    try:
+        return subprocess.check_output(["git", "rev-parse", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
+    """Observations of a uniform-random-action rollout: to fit normalisers for untrained nets."""
+    a = env.action_size
+    pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (a,), minval=-1, maxval=1))
+    traj = envs.make_rollout(env, pol, steps, keep_trajectory=True)(jax.random.PRNGKey(0), episodes).trajectory
+    return np.asarray(traj["observations"])
+
+
+def build_planner_parts(args, env):
+    """(sample_fn, sampler config, ensemble config, PlannerConfig, PlannerParams, u samples, U-Net params, weights)."""
+    d, a = env.observation_size, env.action_size
+    if args.diffuser:
+        from jaxplan.planners.build import load_models
+
+        models = load_models(args.diffuser, args.ensemble)
+        dcfg = models.diffuser_config
+        ucfg, ecfg, params = dcfg.unet_config, models.ensemble_config.ensemble_config, models.params
+        steps_k, weights = dcfg.diffusion_steps, "trained"
+    else:
+        ucfg = UnetConfig(horizon=args.horizon, obs_dim=d, dim=args.dim)
+        ecfg = EnsembleConfig(obs_dim=d, action_dim=a, members=5, head="nll")
+        obs = random_obs(env).reshape(-1, d)
+        norm = fit_normalizer("cdf", obs)
+        params = PlannerParams(make_unet(ucfg).init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
+        steps_k, weights = args.K, "random (untrained)"
+    scfg = SamplerConfig(horizon=ucfg.horizon, obs_dim=d, steps=steps_k)
+    sample = make_sampler(make_unet(ucfg).apply, make_schedule(scfg.steps), scfg)
+    pcfg = PlannerConfig(horizon=ucfg.horizon, nfe_per_plan=nfe_per_plan(scfg), chunk_fractions=tuple(args.fractions))
+    o = random_obs(env, 8, 50)
+    norm = params.ensemble_normalizer
+    _, u = predict(ecfg, params.ensemble, norm.normalize(o[:-1].reshape(-1, d)), norm.normalize(o[1:].reshape(-1, d)))
+    return sample, scfg, ecfg, pcfg, params, np.asarray(u), count_params(params.unet), weights
+
+
+def build_dt(args, env):
+    """(DT policy, DTParams, weights label) from --dt or a random-weight DT of the default size."""
+    from jaxplan.training.dt import DTTrainConfig, init_dt_state, load_dt
+
+    if args.dt:
+        cfg, model, norm = load_dt(args.dt)
+        weights = "trained"
+    else:
+        cfg = DTTrainConfig(env=args.env)
+        model = init_dt_state(cfg).params
+        norm = fit_normalizer("gaussian", random_obs(env).reshape(-1, env.observation_size))
+        weights = "random (untrained)"
+    return make_dt_policy(cfg, TARGET_RETURNS[args.env][0]), DTParams(model, norm), weights
+
+
+def run_in_pieces(env, policy, params, steps: int, chunk: int, seed: int):
+    """(compile s, [(env steps, cumulative s)], final carry) of one B = 1 episode run `chunk` steps at a time."""
+    start, advance = envs.make_stepper(env, policy, chunk)
+    start, advance = jax.jit(start), jax.jit(advance)
+    reset = jax.jit(jax.vmap(env.reset))
+
+    def fresh(s):
+        k1, k2 = jax.random.split(jax.random.PRNGKey(s))
+        return start(params, reset(jax.random.split(k1, 1)), jax.random.split(k2, 1))
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(advance(params, fresh(seed + 1000))[0])  # compile (another seed)
+    compile_s = time.perf_counter() - t0
+    carry = jax.block_until_ready(fresh(seed))
+    curve, t0 = [(0, 0.0)], time.perf_counter()
+    for i in range(steps // chunk):
+        carry = jax.block_until_ready(advance(params, carry)[0])
+        curve.append(((i + 1) * chunk, time.perf_counter() - t0))
+    return compile_s, curve, carry
+
+
+def run_whole(env, policy, params, batch: int, steps: int, seed: int):
+    """(compile s, seconds, result) of one `steps`-step rollout of `batch` episodes (best of one timed run)."""
+    run = envs.make_rollout(env, policy, steps)
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(jax.random.PRNGKey(seed + 1000), batch, params))
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), batch, params))
+    sec = time.perf_counter() - t0
+    return max(first - sec, 0.0), sec, res
+
+
+def plot_figure3(curves: dict, path: str, title: str) -> None:
+    """Env steps against wall-clock seconds, one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for name, curve in curves.items():
+        s, t = zip(*curve)
+        ax.plot(t, s, label=name)
+    ax.set_xlabel("wall-clock (s)")
+    ax.set_ylabel("env steps")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="hopper", choices=envs.names())
+    ap.add_argument("--diffuser", help="trained diffuser (workdir or export); random weights without it")
+    ap.add_argument("--ensemble", help="trained ensemble; needed with --diffuser")
+    ap.add_argument("--dt", help="trained Decision Transformer; random weights without it")
+    ap.add_argument("--dim", type=int, default=128, help="U-Net width for random weights (paper: 128)")
+    ap.add_argument("--horizon", type=int, default=100)
+    ap.add_argument("--K", type=int, default=100, help="diffusion steps for random weights")
+    ap.add_argument("--delta", type=float, default=None, help="EA threshold; calibrated when absent")
+    ap.add_argument("--target-saved", type=float, default=0.9)
+    ap.add_argument("--fractions", type=float, nargs="+", default=[1 / 16, 1 / 8, 1 / 4, 1.0])
+    ap.add_argument("--table-steps", type=int, default=100, help="Table II: steps timed per method")
+    ap.add_argument("--episode-steps", type=int, default=1000)
+    ap.add_argument("--dd-episode-steps", type=int, default=None, help="DD's episode length (default --episode-steps)")
+    ap.add_argument("--chunk", type=int, default=20, help="steps per timed piece (Figure 3)")
+    ap.add_argument("--batch", type=int, nargs="*", default=[50, 1000])
+    ap.add_argument("--batched-steps", type=int, nargs="*", default=None, help="steps timed per --batch (default 20)")
+    ap.add_argument("--parts", default="ea_episode,dd_episode,batched,dt",
+                    help="what to measure, in this order: comma list of ea_episode, dd_episode, batched, dt")
+    ap.add_argument("--no-termination", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="out/timing")
+    args = ap.parse_args(argv)
+    if bool(args.diffuser) != bool(args.ensemble):
+        ap.error("--diffuser and --ensemble go together")
+    parts = args.parts.split(",")
+    known = ("ea_episode", "dd_episode", "batched", "dt")
+    if set(parts) - set(known):
+        ap.error(f"unknown --parts {sorted(set(parts) - set(known))}; valid: {list(known)}")
+    if any(n % args.chunk for n in (args.episode_steps, args.table_steps, args.dd_episode_steps or args.chunk)):
+        ap.error("--episode-steps, --dd-episode-steps and --table-steps must be multiples of --chunk")
+    batched_steps = args.batched_steps or [20] * len(args.batch)
+    if len(batched_steps) != len(args.batch):
+        ap.error("--batched-steps needs one value per --batch")
+    os.makedirs(args.out, exist_ok=True)
+
+    terminate = bool(args.diffuser) and not args.no_termination
+    env = envs.make(args.env, terminate_when_unhealthy=terminate, episode_length=None)
+    dev = device_name()
+    sample, scfg, ecfg, pcfg, params, u, n_params, weights = build_planner_parts(args, env)
+    if args.delta is None:
+        ea_pol = make_planner(sample, ecfg, pcfg.replace(chunk_fractions=(1.0,)))
+        t0 = time.perf_counter()
+        delta, saved = calibrate_by_rollout(env, ea_pol, params, delta_grid(u, 12), args.target_saved, seed=args.seed + 7)
+        print(f"calibrated delta {delta:.5g} for {args.target_saved:.0%} saved NFE ({time.perf_counter() - t0:.0f} s)", flush=True)
+    else:
+        delta = args.delta
+    dd = make_planner(sample, ecfg, pcfg.replace(method="dd", chunk_fractions=(1.0,)))
+    ea = make_planner(sample, ecfg, pcfg, delta=delta)
+    meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
+            "git_commit": git_commit(), "command": " ".join([os.path.basename(sys.argv[0])] + sys.argv[1:]), "jax": jax.__version__}
+    out = {"table2": [], "episode": [], "batched": []}
+    curves: dict = {}
+
+    def save() -> None:
+        for key, name in (("episode", "episode_timing"), ("batched", "batched_timing"), ("table2", "table2")):
+            with open(os.path.join(args.out, name + ".json"), "w") as f:
+                json.dump(out[key], f, indent=1)
+        with open(os.path.join(args.out, "timing_meta.json"), "w") as f:
+            json.dump({**meta, "figure3_curves": curves}, f, indent=1)
+        with open(os.path.join(args.out, "timing.md"), "w") as f:
+            f.write(markdown(out, meta))
+        if curves:
+            plot_figure3(curves, os.path.join(args.out, "figure3.png"), f"{args.env}, one episode, {dev}, {weights} weights")
+
+    def part_dt() -> None:  # Table II's DT row (DD's and EA's come from their episodes)
+        dt_pol, dt_params, dt_weights = build_dt(args, env)
+        comp, curve, _ = run_in_pieces(RewardInObs(env), dt_pol, dt_params, args.table_steps, args.chunk, args.seed)
+        out["table2"].append({"env": args.env, "method": "dt", "steps": args.table_steps, "seconds": curve[-1][1],
+                              "compile_seconds": comp, "weights": dt_weights, "device": dev})
+        print(json.dumps(out["table2"][-1]), flush=True)
+
+    def episode(name: str, pol, steps: int) -> None:
+        comp, curve, carry = run_in_pieces(env, pol, params, steps, args.chunk, args.seed)
+        curves[name] = curve
+        ps = carry.policy_state
+        row = {"env": args.env, "method": name, "steps": steps, "seconds": curve[-1][1], "compile_seconds": comp,
+               "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "timed_as": f"pieces of {args.chunk} steps",
+               "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": int(carry.lengths[0])}
+        out["episode"].append(row)
+        t100 = dict(curve).get(args.table_steps)
+        if t100 is not None:  # Table II: the first table_steps steps of this episode
+            out["table2"].append({"env": args.env, "method": name, "steps": args.table_steps, "seconds": t100,
+                                  "compile_seconds": comp, "weights": weights, "device": dev, "saved_nfe": row["saved_nfe"]})
+        print(json.dumps(row), flush=True)
+        save()
+        if name == "ensemble_action":
+            comp, sec, res = run_whole(env, pol, params, 1, steps, args.seed)
+            row = dict(row, seconds=sec, compile_seconds=comp, replans=int(res.policy_state.replans[0]), timed_as="one call",
+                       saved_nfe=float(saved_nfe(res.policy_state)[0]), episode_length=int(res.lengths[0]))
+            out["episode"].append(row)
+            print(json.dumps(row), flush=True)
+
+    def part_batched() -> None:
+        for b, steps in zip(args.batch, batched_steps):
+            for name, pol in (("dd", dd), ("ensemble_action", ea)):
+                comp, sec, res = run_whole(env, pol, params, b, steps, args.seed)
+                ps = res.policy_state
+                row = {"env": args.env, "B": b, "method": name, "seconds_per_step": sec / steps, "saved_nfe": float(np.mean(np.asarray(saved_nfe(ps)))),
+                       # one call = one batched denoiser evaluation (both guidance passes); rows count examples
+                       "denoiser_calls": int(ps.sampler_calls) * scfg.steps,
+                       "denoiser_rows": int(ps.sampler_rows) * pcfg.nfe_per_plan,
+                       "steps": steps, "compile_seconds": comp, "device": dev}
+                out["batched"].append(row)
+                print(json.dumps(row), flush=True)
+                save()
+
+    run_part = {
+        "ea_episode": lambda: episode("ensemble_action", ea, args.episode_steps),
+        "dd_episode": lambda: episode("dd", dd, args.dd_episode_steps or args.episode_steps),
+        "batched": part_batched,
+        "dt": part_dt,
+    }
+    for part in parts:
+        run_part[part]()
+        save()
+    save()
+    print(markdown(out, meta))
+    return 0
+
+
+def markdown(out: dict, meta: dict) -> str:
+    """Tables of the three measurements."""
+    lines = [f"{meta['env']} on {meta['device']}, {meta['weights']} weights, U-Net {meta['unet_params']:,} params, EA delta {meta['delta']:.5g}.", ""]
+    if out["table2"]:
+        lines += [f"| Table II: {out['table2'][0]['steps']} steps, B = 1 | seconds | compile s | saved NFE |", "|---|---|---|---|"]
+        lines += [f"| {r['method']} | {r['seconds']:.3f} | {r['compile_seconds']:.1f} | {r.get('saved_nfe', float('nan')):.3f} |" for r in out["table2"]]
+        lines.append("")
+    if out["episode"]:
+        lines += ["| episode, B = 1 | steps | seconds | timed as | replans | saved NFE | compile s |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['timed_as']} | {r['replans']} | {r['saved_nfe']:.3f} | {r['compile_seconds']:.1f} |" for r in out["episode"]]
+        lines.append("")
+    if out["batched"]:
+        lines += ["| B | method | s / env step | EA/DD | 1.5(1-saved)+0.02 | saved NFE | denoiser calls | compile s |", "|---|---|---|---|---|---|---|---|"]
+        for r in out["batched"]:
+            dd = next((x for x in out["batched"] if x["B"] == r["B"] and x["method"] == "dd"), None)
+            ratio = f"{r['seconds_per_step'] / dd['seconds_per_step']:.3f}" if dd else "-"
+            lines.append(f"| {r['B']} | {r['method']} | {r['seconds_per_step']:.4g} | {ratio} | {1.5 * (1 - r['saved_nfe']) + 0.02:.3f} | "
+                         f"{r['saved_nfe']:.3f} | {r['denoiser_calls']:,} | {r['compile_seconds']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
