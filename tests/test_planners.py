@@ -139,3 +139,19 @@ def test_config_errors():
     with pytest.raises(ValueError, match="fractions"):
         chunk_sizes_for(10, (0.0,))
     assert chunk_sizes_for(1000, (1 / 16, 1 / 4, 1.0)) == (63, 250, 1000)
+
+
+def test_calibrate_by_rollout_reads_off_the_saved_nfe_curve(parts):
+    from jaxplan.planners.calibration import calibrate_by_rollout, pick_delta
+
+    env, sample, ecfg, params = parts
+    cfg = PlannerConfig(method="ensemble_action", horizon=H, nfe_per_plan=2 * K, chunk_fractions=(1.0,))
+    grid = np.array([0.0, 0.02, 0.2, 1e6])
+    delta, saved = calibrate_by_rollout(env, make_planner(sample, ecfg, cfg), params, grid, 0.5, episodes_per_delta=2, steps=T)
+    assert saved.shape == (4,)
+    assert saved[0] == 0.0  # delta 0 replans every step
+    np.testing.assert_allclose(saved[-1], 1 - 3 / T, rtol=1e-6)  # a huge delta replans only when the plan runs out
+    assert np.all(np.diff(saved) >= 0)
+    assert delta == pick_delta(grid, saved, 0.5) and 0.0 <= delta <= 1e6
+    with pytest.raises(ValueError, match="non-empty"):
+        calibrate_by_rollout(env, make_planner(sample, ecfg, cfg), params, np.array([]), 0.5)
