@@ -2,15 +2,18 @@
 
 1. Runs B hopper and walker2d episodes in parallel with a random policy and a PD controller
    and prints return, length and D4RL normalized score.
-2. Plans with a tiny (untrained) Decision Diffuser and inverse-dynamics ensemble, replanning
-   every step (DD) or only when the ensemble is uncertain (Ensemble Action), and prints
-   replans, saved NFE and wall-clock side by side. Trained checkpoints replace the random
-   weights as they land (see README).
+2. Plans with the committed hopper medium-expert checkpoints (jaxplan/assets/models/, a
+   short-budget first training run: see its manifest), replanning every step (DD) or only
+   when the ensemble is uncertain (Ensemble Action, the manifest's calibrated delta), and
+   prints return, replans, saved NFE and wall-clock side by side. `--untrained` shows the same
+   accounting with tiny random-weight planners and a delta sweep in one batch instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import time
 
 import jax
@@ -94,16 +97,54 @@ def planner_table(batch: int, steps: int) -> None:
         )
 
 
+MODELS = os.path.join(os.path.dirname(envs.__file__), "..", "assets", "models", "hopper-medium-expert")
+
+
+def trained_table(batch: int, steps: int) -> None:
+    """Part 2: DD vs Ensemble Action with the committed hopper medium-expert checkpoints."""
+    from jaxplan.planners.build import load_models, planner_from_models
+
+    with open(os.path.join(MODELS, "manifest.json")) as f:
+        manifest = json.load(f)
+    models = load_models(os.path.join(MODELS, "diffuser_dim32.msgpack"), os.path.join(MODELS, "ensemble_nll.msgpack"))
+    delta = float(manifest["ea_nll_delta"]["value"])
+    env = envs.make("hopper")
+    dd_steps = manifest["files"]["diffuser_dim32.msgpack"]["steps"]
+    print(f"\n== hopper medium-expert, {batch} episodes x {steps} steps: committed checkpoints ==")
+    print(f"   (DD U-Net dim 32 after {dd_steps:,} training steps, far below the paper's budget: see docs/results.md)")
+    print(f"{'planner':18s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
+    for label, method, dl in ((f"EA-NLL (delta={delta:.3g})", "ensemble_action", delta), ("DD", "dd", 0.0)):
+        policy, params = planner_from_models(models, method, delta=dl)
+        run = envs.make_rollout(env, policy, steps)
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(jax.random.PRNGKey(3), batch, params))  # compile (same shapes as the timed run)
+        comp = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(run(jax.random.PRNGKey(4), batch, params))
+        dt = time.perf_counter() - t0
+        ps = res.policy_state
+        score = envs.normalized_score("hopper", np.asarray(res.returns))
+        print(
+            f"{label:18s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
+            f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:9.1f}"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--planner-steps", type=int, default=60)
+    ap.add_argument("--planner-batch", type=int, default=2)
+    ap.add_argument("--untrained", action="store_true", help="tiny random-weight planners instead of the checkpoints")
     args = ap.parse_args()
     t0 = time.perf_counter()
     print(f"jaxplan demo on {jax.devices()[0].platform.upper()} ({jax.devices()[0].device_kind})")
     rollout_table(args.batch, args.steps)
-    planner_table(8, args.planner_steps)
+    if args.untrained or not os.path.exists(os.path.join(MODELS, "manifest.json")):
+        planner_table(8, args.planner_steps)
+    else:
+        trained_table(args.planner_batch, args.planner_steps)
     print(f"\ndone in {time.perf_counter() - t0:.0f} s (most of it XLA compilation)")
 
 
