@@ -16,7 +16,6 @@ import os
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
@@ -24,7 +23,7 @@ from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
-from jaxplan.planners.calibration import delta_grid, pick_delta
+from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
 
 
 def device_name() -> str:
@@ -100,15 +99,10 @@ def main() -> None:
 
 def calibrate(env, sample, ecfg, pcfg, params, u_samples, target_saved):
     """Pick delta for a target saved NFE with one rollout over a grid of thresholds."""
-    # Calibrate delta: one batch of 4 episodes per candidate threshold, 100 steps.
     grid = delta_grid(u_samples, 12)
-    cal_b = 4 * len(grid)
-    deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), 4)
     t0 = time.perf_counter()
-    run = envs.make_rollout(env, make_planner(sample, ecfg, pcfg.replace(chunk_fractions=(1.0,)), delta=deltas), 100)
-    cal = jax.block_until_ready(run(jax.random.PRNGKey(5), cal_b, params))
-    saved = np.asarray(saved_nfe(cal.policy_state)).reshape(len(grid), 4).mean(1)
-    delta = pick_delta(grid, saved, target_saved)
+    policy = make_planner(sample, ecfg, pcfg.replace(chunk_fractions=(1.0,)))
+    delta, saved = calibrate_by_rollout(env, policy, params, grid, target_saved, seed=5)
     print(f"calibration ({time.perf_counter() - t0:.1f}s): deltas {np.round(grid, 5).tolist()} saved {np.round(saved, 3).tolist()} -> delta {delta:.5f}", flush=True)
     return delta
 

@@ -66,6 +66,7 @@ def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
 def build_planner_parts(args, env):
     """(sample_fn, sampler config, ensemble config, PlannerConfig, PlannerParams, u samples, U-Net params, weights)."""
     d, a = env.observation_size, env.action_size
+    o = random_obs(env)  # [T, B, d]: the normaliser's data (random weights) and the uncertainty samples
     if args.diffuser:
         from jaxplan.planners.build import load_models
 
@@ -76,14 +77,12 @@ def build_planner_parts(args, env):
     else:
         ucfg = UnetConfig(horizon=args.horizon, obs_dim=d, dim=args.dim)
         ecfg = EnsembleConfig(obs_dim=d, action_dim=a, members=5, head="nll")
-        obs = random_obs(env).reshape(-1, d)
-        norm = fit_normalizer("cdf", obs)
+        norm = fit_normalizer("cdf", o.reshape(-1, d))
         params = PlannerParams(make_unet(ucfg).init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
         steps_k, weights = args.K, "random (untrained)"
     scfg = SamplerConfig(horizon=ucfg.horizon, obs_dim=d, steps=steps_k)
     sample = make_sampler(make_unet(ucfg).apply, make_schedule(scfg.steps), scfg)
     pcfg = PlannerConfig(horizon=ucfg.horizon, nfe_per_plan=nfe_per_plan(scfg), chunk_fractions=tuple(args.fractions))
-    o = random_obs(env, 8, 50)
     norm = params.ensemble_normalizer
     _, u = predict(ecfg, params.ensemble, norm.normalize(o[:-1].reshape(-1, d)), norm.normalize(o[1:].reshape(-1, d)))
     return sample, scfg, ecfg, pcfg, params, np.asarray(u), count_params(params.unet), weights
