@@ -37,6 +37,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--num-minibatches", type=int, default=None)
     p.add_argument("--unroll-length", type=int, default=None)
     p.add_argument("--num-evals", type=int, default=None)
+    p.add_argument("--num-eval-envs", type=int, default=None)
+    p.add_argument("--num-updates-per-batch", type=int, default=None)
+    p.add_argument("--discounting", type=float, default=None)
+    p.add_argument("--learning-rate", type=float, default=None)
+    p.add_argument("--entropy-cost", type=float, default=None)
+    p.add_argument("--reward-scaling", type=float, default=None)
     p.add_argument("--preset", choices=("auto", "cpu", "gpu"), default="auto")
     p.add_argument("--eval-episodes", type=int, default=50)
     return p.parse_args(argv)
@@ -53,6 +59,12 @@ def make_config(args: argparse.Namespace) -> behavior.PPOConfig:
         "num_minibatches": args.num_minibatches,
         "unroll_length": args.unroll_length,
         "num_evals": args.num_evals,
+        "num_eval_envs": args.num_eval_envs,
+        "num_updates_per_batch": args.num_updates_per_batch,
+        "discounting": args.discounting,
+        "learning_rate": args.learning_rate,
+        "entropy_cost": args.entropy_cost,
+        "reward_scaling": args.reward_scaling,
         "seed": args.seed,
     }
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})

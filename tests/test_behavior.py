@@ -90,3 +90,22 @@ def test_tiny_ppo_run_snapshots_and_evals():
     act = behavior.make_act(spec)
     a = act(jax.tree.map(jnp.asarray, snaps[-1].params), jnp.zeros((OBS,)), jax.random.PRNGKey(0), False)
     assert a.shape == (ACT,) and np.all(np.isfinite(np.asarray(a)))
+
+
+def test_train_behavior_flags_override_the_preset():
+    """experiments/train_behavior.py: each PPO flag given replaces the preset's field, the rest stay."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "train_behavior.py"
+    spec = importlib.util.spec_from_file_location("train_behavior", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    args = mod.parse_args(["--env", "walker2d", "--out", "x", "--preset", "gpu", "--num-envs", "512",
+                           "--discounting", "0.997", "--learning-rate", "6e-4", "--entropy-cost", "0.01",
+                           "--reward-scaling", "5", "--num-updates-per-batch", "4", "--num-eval-envs", "32"])
+    cfg = mod.make_config(args)
+    base = behavior.gpu_config()
+    assert (cfg.num_envs, cfg.discounting, cfg.learning_rate, cfg.entropy_cost, cfg.reward_scaling,
+            cfg.num_updates_per_batch, cfg.num_eval_envs) == (512, 0.997, 6e-4, 0.01, 5.0, 4, 32)
+    assert (cfg.batch_size, cfg.unroll_length, cfg.num_timesteps) == (base.batch_size, base.unroll_length, base.num_timesteps)
