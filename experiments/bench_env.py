@@ -56,7 +56,7 @@ def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrid
         "env": name, "impl": "mjx", "B": batch, "steps": steps, "seconds": best,
         "steps_per_s": batch * steps / best, "first_call_s": compile_s, "device": device_name(),
         "ls_iterations": int(env.mj_model.opt.ls_iterations), "solver_iterations": int(env.mj_model.opt.iterations),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll_line_search": bool(env.config.unroll_line_search),
     }
 
 
@@ -89,6 +89,7 @@ def main() -> None:
     ap.add_argument("--out", default="out/bench_env")
     ap.add_argument("--ls-iterations", type=int, nargs="+", default=[8],
                     help="line-search caps to time (0: the XML's own, 50)")
+    ap.add_argument("--unroll-ls", action="store_true", help="LocomotionConfig.unroll_line_search=True")
     ap.add_argument("--no-gym", action="store_true", help="skip the Gymnasium CPU row")
     ap.add_argument("--tag", default="", help="suffix of the output file names")
     args = ap.parse_args()
@@ -99,10 +100,10 @@ def main() -> None:
     def write():  # after every row, so a run cut short keeps what it measured
         with open(stem + ".json", "w") as f:
             json.dump(rows, f, indent=1)
-        lines = ["| env | implementation | ls iters | B | env-steps/s | first call (compile) s | device |",
-                 "|---|---|---|---|---|---|---|"]
+        lines = ["| env | implementation | ls iters | unrolled ls | B | env-steps/s | first call (compile) s | device |",
+                 "|---|---|---|---|---|---|---|---|"]
         for r in rows:
-            lines.append(f"| {r['env']} | {r['impl']} | {r.get('ls_iterations', '-')} | {r['B']} | "
+            lines.append(f"| {r['env']} | {r['impl']} | {r.get('ls_iterations', '-')} | {r.get('unroll_line_search', '-')} | {r['B']} | "
                          f"{r['steps_per_s']:,.0f} | {r['first_call_s']:.1f} | {r['device']} |")
         with open(stem + ".md", "w") as f:
             f.write("\n".join(lines) + "\n")
@@ -117,7 +118,7 @@ def main() -> None:
                 print(f"skipping the Gymnasium CPU row: {e}", flush=True)
         for ls in args.ls_iterations:
             for b in args.batch:
-                rows.append(bench_mjx(name, b, args.steps, ls_iterations=ls or None))
+                rows.append(bench_mjx(name, b, args.steps, ls_iterations=ls or None, unroll_line_search=args.unroll_ls))
                 print(rows[-1], flush=True)
                 write()
     print(write())

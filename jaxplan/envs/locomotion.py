@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
+from jaxplan.envs.unrolled_solver import unrolled_line_search
 
 
 def gymnasium_asset(filename: str) -> str:
@@ -58,6 +59,9 @@ class LocomotionConfig:
     # and walker2d ones agree to 2e-4 after 100 steps (docs/benchmarks.md).
     solver_iterations: int | None = None
     ls_iterations: int | None = 8
+    # Trace line searches unrolled and branch-free (`unrolled_solver.py`): same values, no
+    # device-host round trip per line-search step on a GPU; costs compile time.
+    unroll_line_search: bool = False
 
 
 class LocomotionEnv(Env):
@@ -194,9 +198,10 @@ class LocomotionEnv(Env):
     # --- helpers --------------------------------------------------------------------------
     def _physics(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
         data = data.replace(ctrl=action)
-        return jax.lax.fori_loop(
-            0, self.config.frame_skip, lambda _, d: mjx.step(self.sys, d), data
-        )
+        with unrolled_line_search(self.config.unroll_line_search):
+            return jax.lax.fori_loop(
+                0, self.config.frame_skip, lambda _, d: mjx.step(self.sys, d), data
+            )
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         c = self.config.velocity_clip
