@@ -4,7 +4,9 @@ Usage:
   python experiments/evaluate.py --env hopper --diffuser DD --ensemble-mse E1 --ensemble-nll E2 \
       --delta-mse 0.1 --delta-nll auto --episodes 50 --out DIR
 DD/E1/E2 are training workdirs or exported files (experiments/train_*.py --export). Writes
-DIR/evaluate.json and DIR/evaluate.png and prints a table.
+DIR/evaluate.json and DIR/evaluate.png and prints a table. Episodes are split over all devices;
+several hosts: add --coordinator-address HOST:PORT --num-processes N --process-id I on each
+(process 0 writes the files).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import jax
 import numpy as np
 
 import jaxplan.envs as envs
+from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners import saved_nfe
 from jaxplan.planners.build import load_models, planner_from_models
 
@@ -89,7 +92,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--methods", nargs="+", default=["dd", "static", "ea_mse", "ea_nll"])
     ap.add_argument("--out", default="out/evaluate")
+    add_distributed_flags(ap)
     args = ap.parse_args()
+    initialize_from_args(args)  # several hosts: before anything touches a device
+    main_process = is_main_process()
+    say = print if main_process else (lambda *a, **k: None)
     os.makedirs(args.out, exist_ok=True)
     ens = {"ea_mse": args.ensemble_mse, "ea_nll": args.ensemble_nll}
     base = args.ensemble_mse or args.ensemble_nll
@@ -99,7 +106,7 @@ def main() -> None:
     for m in args.methods:
         path = ens.get(m, base)
         if path is None:
-            print(f"skipping {m}: no ensemble given")
+            say(f"skipping {m}: no ensemble given")
             continue
         models = load_models(args.diffuser, path)
         method = "ensemble_action" if m.startswith("ea") else m
@@ -107,16 +114,19 @@ def main() -> None:
         calibration = None
         if delta_arg == "auto":
             delta, calibration = calibrate(args.env, models, args.target_saved, args.seed + 10_000)
-            print(f"{m}: delta {delta:.5g} calibrated for {args.target_saved:.0%} saved NFE on seeds apart from the reported ones", flush=True)
+            say(f"{m}: delta {delta:.5g} calibrated for {args.target_saved:.0%} saved NFE on seeds apart from the reported ones", flush=True)
         else:
             delta = float(delta_arg)
         row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed)
         row.update(method=m, dataset=args.dataset_name, calibration=calibration)
         rows.append(row)
-        print(json.dumps(row), flush=True)
-        meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "args": vars(args)}
-        with open(os.path.join(args.out, "evaluate.json"), "w") as f:  # after every method
-            json.dump({"meta": meta, "rows": rows}, f, indent=1)
+        say(json.dumps(row), flush=True)
+        meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "devices": len(jax.devices()), "args": vars(args)}
+        if main_process:
+            with open(os.path.join(args.out, "evaluate.json"), "w") as f:  # after every method
+                json.dump({"meta": meta, "rows": rows}, f, indent=1)
+    if not main_process:
+        return
     import matplotlib
 
     matplotlib.use("Agg")

@@ -6,6 +6,8 @@ episodes that need a plan.
 
 Usage: python experiments/sweep_delta.py --env hopper --diffuser DD --ensemble E \
            --deltas 0 0.01 0.05 0.1 0.25 0.5 0.99 --seeds 5 --episodes 10 --out DIR
+The grid's episodes are split over all devices; several hosts: add --coordinator-address
+HOST:PORT --num-processes N --process-id I on each (process 0 writes the files).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
+from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners.build import load_models, planner_from_models
 
 
@@ -82,11 +85,15 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10, help="episodes per (delta, seed)")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--out", default="out/sweep_delta")
+    add_distributed_flags(ap)
     args = ap.parse_args()
-    os.makedirs(args.out, exist_ok=True)
+    initialize_from_args(args)  # several hosts: before anything touches a device
     rows = sweep(args.env, load_models(args.diffuser, args.ensemble), args.deltas, args.seeds, args.episodes, args.steps)
+    if not is_main_process():
+        return
+    os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "sweep_delta.json"), "w") as f:
-        json.dump({"device": jax.devices()[0].device_kind, "args": vars(args), "rows": rows}, f, indent=1)
+        json.dump({"device": jax.devices()[0].device_kind, "devices": len(jax.devices()), "args": vars(args), "rows": rows}, f, indent=1)
     plot(rows, os.path.join(args.out, "sweep_delta.png"), f"{args.env}: return and saved NFE vs delta")
     print(f"{'delta':>8s} {'return':>14s} {'saved NFE':>9s}")
     for r in rows:

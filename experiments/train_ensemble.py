@@ -2,11 +2,14 @@
 
 GPU:        python experiments/train_ensemble.py --dataset hopper-medium-expert-v2.hdf5 --env hopper --head nll --workdir runs/ens_nll
 CPU smoke:  python experiments/train_ensemble.py --dataset FILE --workdir /tmp/ens --tiny --steps 20
+All local devices split each batch (--num-devices N: the first N); several hosts: add
+--coordinator-address HOST:PORT --num-processes N --process-id I on each (README, "Several devices").
 """
 
 from __future__ import annotations
 
 from jaxplan.training import EnsembleTrainConfig, export_ensemble, train_ensemble
+from jaxplan.distributed import initialize_from_args
 from jaxplan.training.cli import config_from_args, run_training, training_parser
 
 TINY = dict(members=2, hidden=(16, 16), batch_size=32, steps_per_call=10, checkpoint_every=100)
@@ -20,7 +23,8 @@ OVERRIDES = [
 
 def main(argv: list[str] | None = None) -> None:
     """Parse, load, train, optionally export."""
-    args = training_parser(__doc__, TINY, OVERRIDES).parse_args(argv)
+    args = training_parser(__doc__, TINY, OVERRIDES, data_parallel=True).parse_args(argv)
+    initialize_from_args(args)  # several hosts: before anything touches a device
     config = config_from_args(EnsembleTrainConfig, args, TINY)
     run_training(config, args, train_ensemble, export_ensemble, "transitions")
 

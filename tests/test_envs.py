@@ -95,3 +95,25 @@ def test_normalized_score():
     np.testing.assert_allclose(envs.normalized_score("walker2d", 1.629008 + 0.5 * (4592.3 - 1.629008)), 50.0)
     with pytest.raises(ValueError, match="hopper"):
         envs.normalized_score("ant", 1.0)
+
+
+def test_unrolled_line_search_gives_the_same_states_and_restores_mjx():
+    """unroll_line_search=True: same trajectory as MJX's own line search; the patch is scoped."""
+    from mujoco.mjx._src import solver
+
+    original = solver._while_loop_scan
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (15, 3), minval=-1, maxval=1)
+
+    def run(env):
+        def body(s, a):
+            s = env.step(s, a)
+            return s, s.obs
+
+        return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), actions)[1])(jax.random.PRNGKey(0))
+
+    base = run(envs.make("hopper"))
+    unrolled_env = envs.make("hopper", unroll_line_search=True)
+    unrolled = run(unrolled_env)
+    assert unrolled_env.config.unroll_line_search and solver._while_loop_scan is original
+    assert np.isfinite(np.asarray(base)).all()
+    np.testing.assert_allclose(np.asarray(unrolled), np.asarray(base), atol=1e-6, rtol=0)

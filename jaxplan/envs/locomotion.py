@@ -84,7 +84,10 @@ class LocomotionEnv(Env):
                 if int(value) < 1:
                     raise ValueError(f"{name}: {field} must be >= 1, got {value}")
                 setattr(self.mj_model.opt, field, int(value))
-        self.sys = mjx.put_model(self.mj_model)
+        # This process's first device: MJX's default, jax.devices()[0], belongs to process 0
+        # when jax.distributed runs several (the same device on one host).
+        self._device = jax.local_devices()[0]
+        self.sys = mjx.put_model(self.mj_model, device=self._device)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         self._init_qvel = jnp.zeros(self.mj_model.nv, dtype=jnp.float32)
         self._dt = float(self.mj_model.opt.timestep) * config.frame_skip
@@ -132,7 +135,7 @@ class LocomotionEnv(Env):
                 f"{self.name}: reset_to expects qpos of shape ({self.nq},) and qvel of shape "
                 f"({self.nv},), got {qpos.shape} and {qvel.shape}"
             )
-        data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel)
+        data = mjx.make_data(self.sys, device=self._device).replace(qpos=qpos, qvel=qvel)
         data = mjx.forward(self.sys, data)
         zero = jnp.zeros((), jnp.float32)
         info = {

@@ -7,7 +7,8 @@ which episodes need a new plan):
 - ``step(params, policy_state, obs [B, obs_dim], active [B] bool, rng [B]) -> (actions [B, A], policy_state)``
 
 ``rng`` holds one key per episode, so what an episode draws does not depend on which other
-episodes share its batch (or its device). ``active`` is False for episodes that already ended.
+episodes share its batch (or its device). ``active`` is False for episodes that already ended
+(and for the padding `make_rollout` adds to fill every device, which never starts).
 ``params`` are replicated on every device; ``policy_state`` leaves are batch-leading.
 """
 
@@ -21,6 +22,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from brax.envs.base import Env, State
+
+from jaxplan.distributed import put, spans_processes
 
 
 class Policy(NamedTuple):
@@ -77,18 +80,21 @@ class RolloutCarry(NamedTuple):
 def make_stepper(env: Env, policy: Policy, num_steps: int, keep_trajectory: bool = False):
     """`(start, advance)`: a rollout run `num_steps` at a time, for timing or watching it go.
 
-    ``start(params, env_state [B], keys [B]) -> RolloutCarry`` initialises the policy;
-    ``advance(params, carry) -> (carry, trajectory or None)`` runs `num_steps` env steps in one
-    `lax.scan`. Pieces chained this way give exactly the one-call rollout of the same total
-    length (`make_rollout` is one `start` plus one `advance`). Both are pure; jit them.
+    ``start(params, env_state [B], keys [B], active=None) -> RolloutCarry`` initialises the
+    policy (``active`` [B] bool: episodes that run, default all; the others never act, as
+    `make_rollout`'s padding); ``advance(params, carry) -> (carry, trajectory or None)`` runs
+    `num_steps` env steps in one `lax.scan`. Pieces chained this way give exactly the one-call
+    rollout of the same total length (`make_rollout` is one `start` plus one `advance`). Both
+    are pure; jit them.
     """
     vstep = jax.vmap(env.step)
 
-    def start(params, env_state: State, keys: jax.Array) -> RolloutCarry:
+    def start(params, env_state: State, keys: jax.Array, active: jax.Array | None = None) -> RolloutCarry:
         keys, init_keys = _split_each(keys)
         policy_state = policy.init(params, env_state.obs, init_keys)
         b = env_state.obs.shape[0]
-        return RolloutCarry(env_state, policy_state, keys, jnp.ones((b,), bool), jnp.zeros((b,), jnp.float32), jnp.zeros((b,), jnp.int32))
+        active = jnp.ones((b,), bool) if active is None else active
+        return RolloutCarry(env_state, policy_state, keys, active, jnp.zeros((b,), jnp.float32), jnp.zeros((b,), jnp.int32))
 
     def body(params, carry: RolloutCarry, _):
         state, pstate, keys, active, ret, length = carry
@@ -119,11 +125,11 @@ def result_of(carry: RolloutCarry, trajectory: dict[str, jax.Array] | None = Non
 
 
 def _scan_rollout(env: Env, policy: Policy, num_steps: int, keep_trajectory: bool):
-    """The jittable body: (params, env_state [B], keys [B]) -> RolloutResult."""
+    """The jittable body: (params, env_state [B], keys [B], active [B]) -> RolloutResult."""
     start, advance = make_stepper(env, policy, num_steps, keep_trajectory)
 
-    def run(params, env_state: State, keys: jax.Array):
-        carry, traj = advance(params, start(params, env_state, keys))
+    def run(params, env_state: State, keys: jax.Array, active: jax.Array):
+        carry, traj = advance(params, start(params, env_state, keys, active))
         return result_of(carry, traj)
 
     return run
@@ -147,25 +153,29 @@ def make_rollout(
 
     The B episodes run in one jitted `lax.scan` over `num_steps` env steps (vmapped over
     episodes). After an episode ends it is masked: no more reward, steps or state changes,
-    as D4RL's evaluation counts it. With several devices (all local ones by default) the
-    episode axis is sharded across them (a 1-D `Mesh` named "episodes"); B is padded up to a
-    multiple of the device count and the padding dropped from the result, so the numbers equal
-    the one-device run's.
+    as D4RL's evaluation counts it. With several devices (by default every device, of every
+    process after `jaxplan.distributed.initialize`) the episode axis is sharded across them (a
+    1-D `Mesh` named "episodes"); B is padded up to a multiple of the device count with copies
+    of the last episode that never act (inactive from the start) and are dropped from the
+    result, so the per-episode numbers equal the one-device run's. A policy's batch-level
+    counters (e.g. the planners' sampler calls) count the padded batch.
 
     Args:
       env: a brax-style functional environment (e.g. `jaxplan.envs.make("hopper")`).
       policy: a batch `Policy` (see module docstring) or `per_episode_policy(fn)`.
       num_steps: T, env steps to run.
       keep_trajectory: also return time-major observations, actions, rewards, active masks.
-      devices: devices to shard episodes over; default `jax.local_devices()`.
+      devices: devices to shard episodes over; default `jax.devices()`.
     """
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
-    devices = list(devices) if devices is not None else jax.local_devices()
+    devices = list(devices) if devices is not None else jax.devices()
     mesh = Mesh(np.array(devices), ("episodes",))
     batch_sharding = NamedSharding(mesh, PartitionSpec("episodes"))
     replicated = NamedSharding(mesh, PartitionSpec())
-    body = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory))
+    # Across hosts the result comes back replicated, so every process can read it.
+    multi_host = spans_processes(mesh)
+    body = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory), out_shardings=replicated if multi_host else None)
     reset = jax.jit(jax.vmap(env.reset))
 
     def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None) -> RolloutResult:
@@ -181,10 +191,11 @@ def make_rollout(
             raise ValueError(f"init_state holds {init_state.obs.shape[0]} episodes, batch_size is {batch_size}")
         pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - batch_size, axis=0)]) if padded > batch_size else x
         keys, init_state = jax.tree.map(pad, (keys, init_state))
+        active = jnp.arange(padded) < batch_size
         if n > 1:
-            keys, init_state = jax.device_put((keys, init_state), batch_sharding)
-            params = jax.device_put(params, replicated)
-        result = body(params, init_state, keys)
+            keys, init_state, active = put((keys, init_state, active), batch_sharding)
+            params = put(params, replicated)
+        result = body(params, init_state, keys, active)
         if padded > batch_size:
             # Batch-leading leaves lose their padding; batch-level (e.g. scalar) leaves stay.
             cut = lambda x: x[:batch_size] if getattr(x, "ndim", 0) >= 1 and x.shape[0] == padded else x

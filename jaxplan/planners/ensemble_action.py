@@ -61,7 +61,7 @@ class PlannerParams(NamedTuple):
     diffuser_normalizer: Any  # normaliser the diffuser's states live in
     ensemble_normalizer: Any  # normaliser of the ensemble's inputs
     # Threshold(s) overriding make_planner's `delta` (scalar or [B]); passing it here lets one
-    # compiled rollout serve any threshold.
+    # compiled rollout serve any threshold. A [B] array may be shorter than a padded batch.
     delta: Any = None
 
 
@@ -82,6 +82,19 @@ class PlannerState:
 def saved_nfe(state: PlannerState) -> jax.Array:
     """Per-episode fraction of env steps that needed no new plan (the paper's saved NFE)."""
     return 1.0 - state.replans / jnp.maximum(state.steps, 1)
+
+
+def _per_episode(delta: float | jax.Array, b: int) -> jax.Array:
+    """A threshold per episode [b] from a scalar or a [B'] array, B' <= b.
+
+    A shorter array is padded with its last value: `make_rollout` pads a batch to a multiple
+    of the device count with copies of its last episode, so a per-episode delta given for
+    the B requested episodes still fits the padded batch.
+    """
+    d = jnp.asarray(delta, jnp.float32)
+    if d.ndim == 1 and 0 < d.shape[0] < b:
+        d = jnp.concatenate([d, jnp.repeat(d[-1:], b - d.shape[0])])
+    return jnp.broadcast_to(d, (b,))
 
 
 def make_planner(
@@ -110,7 +123,7 @@ def make_planner(
         return PlannerState(
             plan=jnp.zeros((b, h, d), jnp.float32),
             index=jnp.full((b,), h, jnp.int32),
-            delta=jnp.broadcast_to(jnp.asarray(delta if params.delta is None else params.delta, jnp.float32), (b,)),
+            delta=_per_episode(delta if params.delta is None else params.delta, b),
             steps=zi,
             replans=zi,
             last_u=jnp.zeros((b,), jnp.float32),

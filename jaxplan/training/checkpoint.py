@@ -104,9 +104,9 @@ def _normalizer_arrays(normalizer: Normalizer) -> dict[str, np.ndarray]:
     return d
 
 
-def _abstract(tree: Any) -> Any:
-    """ShapeDtypeStructs on the default device, the restore target of ``tree``."""
-    sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+def _abstract(tree: Any, sharding: Optional[jax.sharding.Sharding] = None) -> Any:
+    """ShapeDtypeStructs with ``sharding`` (default: this process's first device), the restore target of ``tree``."""
+    sharding = sharding or jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.result_type(x), sharding=sharding), tree)
 
 
@@ -163,12 +163,18 @@ class Checkpointer:
         arrays = self.manager.restore(step, args=ocp.args.Composite(normalizer=ocp.args.StandardRestore())).normalizer
         return normalizer_from_dict({"kind": kind, **{k: np.asarray(v) for k, v in arrays.items()}})
 
-    def restore_state(self, target: TrainState, step: Optional[int] = None) -> TrainState:
-        """The TrainState at ``step`` (default newest), shaped like ``target`` (arrays or ShapeDtypeStructs)."""
+    def restore_state(
+        self, target: TrainState, step: Optional[int] = None, sharding: Optional[jax.sharding.Sharding] = None
+    ) -> TrainState:
+        """The TrainState at ``step`` (default newest), shaped like ``target`` (arrays or ShapeDtypeStructs).
+
+        Its arrays are placed with ``sharding`` (e.g. replicated over a data-parallel mesh);
+        default the default device.
+        """
         step = self._step(step)
         target_dict = flax.serialization.to_state_dict(target)
         restored = self.manager.restore(
-            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(target_dict)))
+            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(target_dict, sharding)))
         ).state
         want = jax.tree.map(lambda x: (tuple(np.shape(x)), jnp.result_type(x)), target_dict)
         got = jax.tree.map(lambda x: (tuple(np.shape(x)), jnp.result_type(x)), restored)
@@ -186,7 +192,7 @@ def export_model(path: str, meta: dict[str, Any], params: Any, normalizer: Norma
     """Writes one msgpack file with meta (JSON), params and normalizer; returns its size in bytes.
 
     For shipping a trained model (EMA params only, no optimiser state); ``load_diffuser`` /
-    ``load_ensemble`` accept the file in place of a workdir.
+    ``load_ensemble`` accept the file in place of a workdir. With several processes, process 0 writes it.
     """
     payload = {
         "meta": json.dumps(meta),
@@ -194,9 +200,10 @@ def export_model(path: str, meta: dict[str, Any], params: Any, normalizer: Norma
         "normalizer": _normalizer_arrays(normalizer),
     }
     data = flax.serialization.msgpack_serialize(payload)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "wb") as f:
-        f.write(data)
+    if jax.process_index() == 0:  # with several processes, one writes
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with open(path, "wb") as f:
+            f.write(data)
     return len(data)
 
 

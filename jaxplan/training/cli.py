@@ -6,9 +6,17 @@ import argparse
 import json
 from typing import Any, Callable, Sequence
 
+from jaxplan.distributed import add_distributed_flags, is_main_process
 
-def training_parser(doc: str, tiny: dict[str, Any], overrides: Sequence[tuple[str, Callable]]) -> argparse.ArgumentParser:
-    """Flags every training script takes, plus `--NAME TYPE` overrides of config fields."""
+
+def training_parser(
+    doc: str, tiny: dict[str, Any], overrides: Sequence[tuple[str, Callable]], data_parallel: bool = False
+) -> argparse.ArgumentParser:
+    """Flags every training script takes, plus `--NAME TYPE` overrides of config fields.
+
+    `data_parallel` adds `--num-devices` and the multi-host flags (`jaxplan.distributed`), for
+    trainers that take a `devices` argument.
+    """
     p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="D4RL-format .hdf5 file")
     p.add_argument("--env", default="hopper", help="hopper | walker2d (dataset sizes are checked against it)")
@@ -18,7 +26,22 @@ def training_parser(doc: str, tiny: dict[str, Any], overrides: Sequence[tuple[st
     p.add_argument("--no-progress", action="store_true")
     for name, typ in overrides:
         p.add_argument(f"--{name}", type=typ)
+    if data_parallel:
+        p.add_argument("--num-devices", type=int, help="split batches over the first N devices (default: all)")
+        add_distributed_flags(p)
     return p
+
+
+def devices_from_args(args: argparse.Namespace) -> list | None:
+    """The first `--num-devices` devices, or None (all) when the flag is absent."""
+    import jax
+
+    n = getattr(args, "num_devices", None)
+    if n is None:
+        return None
+    if not 1 <= n <= len(jax.devices()):
+        raise ValueError(f"--num-devices must be in [1, {len(jax.devices())}] (the devices there are), got {n}")
+    return jax.devices()[:n]
 
 
 def config_from_args(cls: type, args: argparse.Namespace, tiny: dict[str, Any]) -> Any:
@@ -30,13 +53,16 @@ def config_from_args(cls: type, args: argparse.Namespace, tiny: dict[str, Any]) 
 
 
 def run_training(config: Any, args: argparse.Namespace, train_fn: Callable, export_fn: Callable, size_key: str) -> None:
-    """Load the dataset, train (or resume), optionally export; one JSON line per stage."""
+    """Load the dataset, train (or resume) on `--num-devices` devices, optionally export; one JSON line per stage (process 0)."""
     from jaxplan.training.config import config_to_dict
     from jaxplan.training.loop import load_env_dataset
 
     dataset = load_env_dataset(args.dataset, config.env)
-    print(json.dumps({"config": config_to_dict(config), size_key: len(dataset)}))
-    state = train_fn(config, dataset, args.workdir, progress=not args.no_progress)
-    print(json.dumps({"workdir": args.workdir, "step": int(state.step)}))
+    say = print if is_main_process() else (lambda *a: None)
+    say(json.dumps({"config": config_to_dict(config), size_key: len(dataset)}))
+    devices = devices_from_args(args)
+    kw = {} if devices is None else {"devices": devices}
+    state = train_fn(config, dataset, args.workdir, progress=not args.no_progress, **kw)
+    say(json.dumps({"workdir": args.workdir, "step": int(state.step)}))
     if args.export:
-        print(json.dumps({"export": args.export, "bytes": export_fn(args.workdir, args.export)}))
+        say(json.dumps({"export": args.export, "bytes": export_fn(args.workdir, args.export)}))

@@ -3,19 +3,28 @@
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import optax
+from jax.sharding import Mesh
 
 from jaxplan.data import Dataset, Normalizer, WindowData, make_window_data, sample_windows
 from jaxplan.diffusion import make_diffusion_loss, make_schedule
+from jaxplan.distributed import check_divisible
 from jaxplan.nets import make_unet
 from jaxplan.training.checkpoint import dataset_fingerprint, export_model, make_meta
 from jaxplan.training.config import DiffuserTrainConfig, compile_key, diffuser_config_from_dict
-from jaxplan.training.loop import check_dataset, load_model, read_meta, train_model
-from jaxplan.training.train_state import TrainState, create_train_state, ema_update, mixed_precision, scan_steps
+from jaxplan.training.loop import check_dataset, data_parallel_mesh, load_model, read_meta, train_model
+from jaxplan.training.train_state import (
+    TrainState,
+    create_train_state,
+    ema_update,
+    mixed_precision,
+    scan_steps,
+    shard_batch,
+)
 
 __all__ = [
     "make_diffuser_optimizer",
@@ -52,8 +61,16 @@ def _cached_init(config: Any) -> Callable[[jax.Array], TrainState]:
     return jax.jit(init)
 
 
-def make_diffuser_step(config: DiffuserTrainConfig) -> Callable[[TrainState, WindowData], tuple[TrainState, Any]]:
-    """Pure ``step(state, window_data) -> (state, loss)``: one optimiser update on effective_batch windows."""
+def make_diffuser_step(
+    config: DiffuserTrainConfig, mesh: Optional[Mesh] = None
+) -> Callable[[TrainState, WindowData], tuple[TrainState, Any]]:
+    """Pure ``step(state, window_data) -> (state, loss)``: one optimiser update on effective_batch windows.
+
+    With a ``mesh`` the sampled windows are split over its devices (data parallel); the batch
+    must divide evenly (ValueError otherwise).
+    """
+    if mesh is not None:
+        check_divisible(config.effective_batch, mesh.size, "DiffuserTrainConfig's batch (batch_size x grad_accum)")
     net = make_unet(config.unet_config)
     apply_fn = mixed_precision(net.apply, config.compute_dtype)
     loss_fn = make_diffusion_loss(apply_fn, make_schedule(config.diffusion_steps), config.condition_dropout)
@@ -61,7 +78,7 @@ def make_diffuser_step(config: DiffuserTrainConfig) -> Callable[[TrainState, Win
 
     def step(state: TrainState, data: WindowData) -> tuple[TrainState, Any]:
         rng, sample_rng, loss_rng = jax.random.split(jax.random.wrap_key_data(state.rng), 3)
-        x0, returns = sample_windows(data, sample_rng, config.effective_batch)
+        x0, returns = shard_batch(sample_windows(data, sample_rng, config.effective_batch), mesh)
         loss, grads = jax.value_and_grad(loss_fn)(state.params, loss_rng, x0, returns)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
@@ -75,14 +92,17 @@ def make_diffuser_step(config: DiffuserTrainConfig) -> Callable[[TrainState, Win
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_chunk(key: DiffuserTrainConfig) -> Callable[..., Any]:
-    """One jitted chunk function per distinct step math (a cache of pure functions)."""
-    return scan_steps(make_diffuser_step(key))
+def _cached_chunk(key: DiffuserTrainConfig, mesh: Optional[Mesh]) -> Callable[..., Any]:
+    """One jitted chunk function per distinct step math and mesh (a cache of pure functions)."""
+    return scan_steps(make_diffuser_step(key, mesh), mesh)
 
 
-def diffuser_chunk(config: DiffuserTrainConfig) -> Callable[..., Any]:
-    """Jitted ``chunk(state, window_data, num_steps) -> (state, losses)``, shared by equal configs."""
-    return _cached_chunk(compile_key(config))
+def diffuser_chunk(config: DiffuserTrainConfig, mesh: Optional[Mesh] = None) -> Callable[..., Any]:
+    """Jitted ``chunk(state, window_data, num_steps) -> (state, losses)``, shared by equal configs.
+
+    With a ``mesh``: data parallel over it, state and data replicated (see ``scan_steps``).
+    """
+    return _cached_chunk(compile_key(config), mesh)
 
 
 def diffuser_window_data(config: DiffuserTrainConfig, dataset: Dataset, normalizer: Normalizer) -> WindowData:
@@ -105,7 +125,11 @@ def diffuser_meta(config: DiffuserTrainConfig, fingerprint: str) -> dict[str, An
 
 
 def train_diffuser(
-    config: DiffuserTrainConfig, dataset: Dataset, workdir: str, progress: bool = True
+    config: DiffuserTrainConfig,
+    dataset: Dataset,
+    workdir: str,
+    progress: bool = True,
+    devices: Optional[Sequence[Any]] = None,
 ) -> TrainState:
     """Trains (or resumes) a Decision Diffuser.
 
@@ -117,15 +141,20 @@ def train_diffuser(
         continues the same run; a checkpoint of another config or dataset raises
         CheckpointMismatchError.
       progress: show a tqdm bar.
+      devices: devices to split each batch over (data parallel, parameters replicated);
+        default ``jax.devices()``. One device runs the single-device program; with n devices
+        ``effective_batch`` must be a multiple of n, and results equal the one-device run's up
+        to floating-point reduction order (resuming on as many devices stays bit-exact).
 
     Returns:
       The final TrainState (also saved as the last checkpoint).
     """
     check_dataset(config.env, config.obs_dim, config.action_dim, dataset)
     meta = diffuser_meta(config, dataset_fingerprint(dataset))
+    mesh = data_parallel_mesh(devices)
     return train_model(
         config, dataset, workdir, meta, init_diffuser_state, diffuser_window_data,
-        diffuser_chunk(config), progress, "diffuser",
+        diffuser_chunk(config, mesh), progress, "diffuser", mesh,
     )
 
 

@@ -8,18 +8,27 @@ per-coordinate). Each member sees the same batch; members differ by their initia
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import optax
+from jax.sharding import Mesh
 
 from jaxplan.data import Dataset, Normalizer, Transitions, sample_transitions, transition_arrays
+from jaxplan.distributed import check_divisible
 from jaxplan.nets import ensemble_loss, make_ensemble
 from jaxplan.training.checkpoint import dataset_fingerprint, export_model, make_meta
 from jaxplan.training.config import EnsembleTrainConfig, compile_key, ensemble_config_from_dict
-from jaxplan.training.loop import check_dataset, load_model, read_meta, train_model
-from jaxplan.training.train_state import TrainState, create_train_state, ema_update, mixed_precision, scan_steps
+from jaxplan.training.loop import check_dataset, data_parallel_mesh, load_model, read_meta, train_model
+from jaxplan.training.train_state import (
+    TrainState,
+    create_train_state,
+    ema_update,
+    mixed_precision,
+    scan_steps,
+    shard_batch,
+)
 
 __all__ = [
     "make_ensemble_optimizer",
@@ -56,8 +65,16 @@ def _cached_init(config: Any) -> Callable[[jax.Array], TrainState]:
     return jax.jit(init)
 
 
-def make_ensemble_step(config: EnsembleTrainConfig) -> Callable[[TrainState, Transitions], tuple[TrainState, Any]]:
-    """Pure ``step(state, transitions) -> (state, mean member loss)``: one update of every member."""
+def make_ensemble_step(
+    config: EnsembleTrainConfig, mesh: Optional[Mesh] = None
+) -> Callable[[TrainState, Transitions], tuple[TrainState, Any]]:
+    """Pure ``step(state, transitions) -> (state, mean member loss)``: one update of every member.
+
+    With a ``mesh`` the sampled transitions are split over its devices (data parallel); the
+    batch must divide evenly (ValueError otherwise).
+    """
+    if mesh is not None:
+        check_divisible(config.batch_size, mesh.size, "EnsembleTrainConfig.batch_size")
     net_config = config.ensemble_config
     optimizer = make_ensemble_optimizer(config)
 
@@ -68,7 +85,7 @@ def make_ensemble_step(config: EnsembleTrainConfig) -> Callable[[TrainState, Tra
 
     def step(state: TrainState, data: Transitions) -> tuple[TrainState, Any]:
         rng, sample_rng = jax.random.split(jax.random.wrap_key_data(state.rng))
-        batch = sample_transitions(data, sample_rng, config.batch_size)
+        batch = shard_batch(sample_transitions(data, sample_rng, config.batch_size), mesh)
         loss, grads = jax.value_and_grad(loss_fn)(state.params, batch)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
@@ -82,14 +99,17 @@ def make_ensemble_step(config: EnsembleTrainConfig) -> Callable[[TrainState, Tra
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_chunk(key: EnsembleTrainConfig) -> Callable[..., Any]:
-    """One jitted chunk function per distinct step math (a cache of pure functions)."""
-    return scan_steps(make_ensemble_step(key))
+def _cached_chunk(key: EnsembleTrainConfig, mesh: Optional[Mesh]) -> Callable[..., Any]:
+    """One jitted chunk function per distinct step math and mesh (a cache of pure functions)."""
+    return scan_steps(make_ensemble_step(key, mesh), mesh)
 
 
-def ensemble_chunk(config: EnsembleTrainConfig) -> Callable[..., Any]:
-    """Jitted ``chunk(state, transitions, num_steps) -> (state, losses)``, shared by equal configs."""
-    return _cached_chunk(compile_key(config))
+def ensemble_chunk(config: EnsembleTrainConfig, mesh: Optional[Mesh] = None) -> Callable[..., Any]:
+    """Jitted ``chunk(state, transitions, num_steps) -> (state, losses)``, shared by equal configs.
+
+    With a ``mesh``: data parallel over it, state and data replicated (see ``scan_steps``).
+    """
+    return _cached_chunk(compile_key(config), mesh)
 
 
 def ensemble_transitions(config: EnsembleTrainConfig, dataset: Dataset, normalizer: Normalizer) -> Transitions:
@@ -103,7 +123,11 @@ def ensemble_meta(config: EnsembleTrainConfig, fingerprint: str) -> dict[str, An
 
 
 def train_ensemble(
-    config: EnsembleTrainConfig, dataset: Dataset, workdir: str, progress: bool = True
+    config: EnsembleTrainConfig,
+    dataset: Dataset,
+    workdir: str,
+    progress: bool = True,
+    devices: Optional[Sequence[Any]] = None,
 ) -> TrainState:
     """Trains (or resumes) an inverse-dynamics ensemble; same contract as ``train_diffuser``.
 
@@ -113,15 +137,18 @@ def train_ensemble(
       workdir: checkpoints and ``log.jsonl``; an existing checkpoint is resumed, one of another
         config or dataset raises CheckpointMismatchError.
       progress: show a tqdm bar.
+      devices: devices to split each batch over, as ``train_diffuser``'s (``batch_size`` must
+        be a multiple of their number); default ``jax.devices()``.
 
     Returns:
       The final TrainState; its params have a leading member axis M.
     """
     check_dataset(config.env, config.obs_dim, config.action_dim, dataset)
     meta = ensemble_meta(config, dataset_fingerprint(dataset))
+    mesh = data_parallel_mesh(devices)
     return train_model(
         config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,
-        ensemble_chunk(config), progress, f"ensemble-{config.head}",
+        ensemble_chunk(config, mesh), progress, f"ensemble-{config.head}", mesh,
     )
 
 

@@ -6,13 +6,15 @@ import functools
 import json
 import os
 import time
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 import jax
 import numpy as np
+from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
 from jaxplan.data import Dataset, Normalizer, fit_normalizer
+from jaxplan.distributed import data_mesh, is_main_process, put, replicated
 from jaxplan.training.checkpoint import (
     Checkpointer,
     CheckpointMismatchError,
@@ -21,7 +23,17 @@ from jaxplan.training.checkpoint import (
 )
 from jaxplan.training.train_state import TrainState, precision_context
 
-__all__ = ["LOG_FILE", "check_dataset", "load_env_dataset", "read_log", "run_loop", "train_model", "load_model", "read_meta"]
+__all__ = [
+    "LOG_FILE",
+    "check_dataset",
+    "data_parallel_mesh",
+    "load_env_dataset",
+    "read_log",
+    "run_loop",
+    "train_model",
+    "load_model",
+    "read_meta",
+]
 
 LOG_FILE = "log.jsonl"
 Chunk = Callable[[TrainState, Any, int], tuple[TrainState, jax.Array]]
@@ -34,6 +46,18 @@ def check_dataset(env: str, obs_dim: int, action_dim: int, dataset: Dataset) -> 
             f"dataset has obs_dim {dataset.obs_dim} and action_dim {dataset.action_dim}, but env {env!r} "
             f"has {obs_dim} and {action_dim}: the data is from another environment"
         )
+
+
+def data_parallel_mesh(devices: Optional[Sequence[Any]] = None) -> Optional[Mesh]:
+    """The 1-D mesh a run splits its batches over (default every device), or None for the default device alone.
+
+    None keeps the single-device program, so a one-device run is bit for bit what it was
+    before data parallelism existed.
+    """
+    devices = list(jax.devices() if devices is None else devices)
+    if devices == [jax.devices()[0]]:
+        return None
+    return data_mesh(devices)
 
 
 def load_env_dataset(path: str, env: str) -> Dataset:
@@ -74,14 +98,17 @@ def run_loop(
     With ``config.max_seconds`` the loop stops early, after a checkpoint, once a call ends past
     that wall time; rerunning resumes it.
     Each host call appends ``{"step", "loss", "loss_last", "steps_per_s", ...}`` to
-    ``workdir/log.jsonl``; the first record's rate includes compilation.
+    ``workdir/log.jsonl``; the first record's rate includes compilation. With several
+    processes only process 0 writes the log and shows the bar; all of them save checkpoints
+    (orbax writes each array once).
     """
     step = int(state.step)
     total = config.steps
     log_path = os.path.join(checkpointer.workdir, LOG_FILE)
     started = time.perf_counter()
-    bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not progress, dynamic_ncols=True)
-    with open(log_path, "a") as log, precision_context(config.matmul_precision):
+    main = is_main_process()
+    bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not (progress and main), dynamic_ncols=True)
+    with open(log_path if main else os.devnull, "a") as log, precision_context(config.matmul_precision):
         while step < total:
             next_ckpt = (step // config.checkpoint_every + 1) * config.checkpoint_every
             n = min(config.steps_per_call, total - step, next_ckpt - step)
@@ -123,11 +150,14 @@ def train_model(
     chunk: Chunk,
     progress: bool,
     desc: str,
+    mesh: Optional[Mesh] = None,
 ) -> TrainState:
     """Fresh start or resume in ``workdir``, then ``run_loop``; the recipe both trainers share.
 
     On resume the checkpoint's meta must match ``meta`` (CheckpointMismatchError otherwise), and
     the saved normalizer, not a refit, builds the data, so the run continues bit for bit.
+    With a ``mesh`` (``chunk`` built for it) state and data are replicated on its devices;
+    without, they live on the default device.
     """
     os.makedirs(workdir, exist_ok=True)
     ckpt = Checkpointer(workdir, config.max_to_keep)
@@ -139,12 +169,16 @@ def train_model(
         else:
             normalizer = fit_normalizer(config.normalizer, dataset.observations)
         data = make_data(config, dataset, normalizer)
+        sharding = None if mesh is None else replicated(mesh)
         if resume is not None:
-            state = ckpt.restore_state(jax.eval_shape(functools.partial(init_fn, config)), resume)
+            state = ckpt.restore_state(jax.eval_shape(functools.partial(init_fn, config)), resume, sharding)
         else:
             state = init_fn(config)
         # Committed like restored arrays, so fresh and resumed runs hit the same compiled chunk.
-        state = jax.device_put(state, jax.devices()[0])
+        if mesh is None:
+            state = jax.device_put(state, jax.devices()[0])
+        else:
+            state, data = put((state, data), sharding)
         return run_loop(state, chunk, data, config, ckpt, normalizer, meta, progress, desc)
     finally:
         ckpt.close()

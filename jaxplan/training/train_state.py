@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 Params = Any
 
@@ -22,6 +23,7 @@ __all__ = [
     "cast_floating",
     "precision_context",
     "scan_steps",
+    "shard_batch",
 ]
 
 
@@ -112,15 +114,34 @@ def precision_context(matmul_precision: Optional[str]) -> contextlib.AbstractCon
     return jax.default_matmul_precision(matmul_precision)
 
 
-def scan_steps(step_fn: Callable[[TrainState, Any], tuple[TrainState, jax.Array]]) -> Callable[..., Any]:
+def scan_steps(
+    step_fn: Callable[[TrainState, Any], tuple[TrainState, jax.Array]], mesh: Optional[Mesh] = None
+) -> Callable[..., Any]:
     """Jitted ``chunk(state, data, num_steps) -> (state, losses [num_steps])`` running step_fn in a lax.scan.
 
     ``state`` is donated (its buffers are reused for the result); ``data`` is a device pytree
-    passed as an argument, not baked into the program as a constant.
+    passed as an argument, not baked into the program as a constant. With a ``mesh`` (data
+    parallel: ``step_fn`` splits its batch over it) state, data and losses are replicated on
+    every device of the mesh.
     """
+    shardings = {}
+    if mesh is not None:
+        full = NamedSharding(mesh, PartitionSpec())
+        shardings = dict(in_shardings=(full, full), out_shardings=(full, full))
 
-    @functools.partial(jax.jit, static_argnames="num_steps", donate_argnums=0)
+    @functools.partial(jax.jit, static_argnames="num_steps", donate_argnums=0, **shardings)
     def chunk(state: TrainState, data: Any, num_steps: int) -> tuple[TrainState, jax.Array]:
         return jax.lax.scan(lambda s, _: step_fn(s, data), state, None, length=num_steps)
 
     return chunk
+
+
+def shard_batch(batch: Any, mesh: Optional[Mesh]) -> Any:
+    """Constrains a sampled batch (a pytree of batch-leading arrays) to be split over ``mesh``'s axis.
+
+    Inside a jitted step this makes GSPMD run the forward and backward pass data parallel
+    (each device its slice of the batch, gradients all-reduced); ``None`` leaves it as it is.
+    """
+    if mesh is None:
+        return batch
+    return jax.lax.with_sharding_constraint(batch, NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])))
