@@ -1,4 +1,4 @@
-"""Pick the medium and expert policies of a `train_behavior.py` run, measure them, commit them.
+"""Pick the medium and expert policies of a `train_behavior.py` run (PPO or SAC), measure them, commit them.
 
   python experiments/commit_policies.py --env hopper --run /tmp/bh_hopper [--levels medium expert]
 
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
         name = f"{args.env}_{level}"
         copy_policy(args.run / "snapshots" / f"step_{chosen['step']:010d}", args.policy_dir / name)
         entry = {
-            "env": args.env, "level": level, "file": name, "status": status, "algorithm": "ppo (brax.training)",
+            "env": args.env, "level": level, "file": name, "status": status, "algorithm": f"{log.get('algorithm', 'ppo')} (brax.training)",
             "env_steps": chosen["step"], "seed": log["config"]["seed"], "train_config": log["config"],
             "score_mean": chosen["score_mean"], "score_std": chosen["score_std"], "return_mean": chosen["return_mean"],
             "episodes": chosen["episodes"], "actions": "stochastic (tanh-Gaussian sample)",

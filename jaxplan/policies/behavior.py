@@ -1,9 +1,11 @@
-"""Behaviour policies for D4RL-protocol datasets: brax PPO training, snapshots, save/load.
+"""Behaviour policies for D4RL-protocol datasets: brax PPO or SAC training, snapshots, save/load.
 
 A policy file is a pair, the brax way: `NAME.msgpack` holds the parameters (observation
 normalizer statistics and policy network, via `flax.serialization`) and `NAME.json` holds the
-network factory's arguments (plus free-form metadata) so the loader can rebuild the network.
-`load_policy` returns the inference function `act(params, obs, rng, deterministic) -> action`.
+network factory's arguments (plus free-form metadata) so the loader can rebuild the network;
+its "algorithm" ("ppo" or "sac") names the brax factory. Both policies are MLPs with a
+tanh-Gaussian head (brax's `NormalTanhDistribution`). `load_policy` returns the inference
+function `act(params, obs, rng, deterministic) -> action`.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import dataclasses
 import functools
 import json
 import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, NamedTuple
@@ -21,8 +25,10 @@ import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax.training import types
 from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import networks as ppo_networks
+from brax.training.agents.sac import networks as sac_networks
 
 from jaxplan.training import brax_compat
 
@@ -30,9 +36,12 @@ __all__ = [
     "NETWORK_FORMAT",
     "LoadedPolicy",
     "PPOConfig",
+    "SACConfig",
     "Snapshot",
     "cpu_config",
     "gpu_config",
+    "sac_cpu_config",
+    "sac_gpu_config",
     "highest_matmul_precision",
     "load_policy",
     "make_act",
@@ -43,6 +52,7 @@ __all__ = [
     "config_to_json",
     "evaluate",
     "train_ppo",
+    "train_sac",
 ]
 
 NETWORK_FORMAT = "jaxplan-brax-policy-v1"
@@ -101,6 +111,61 @@ def cpu_config(**overrides) -> PPOConfig:
     return dataclasses.replace(base, **overrides)
 
 
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """brax SAC settings; defaults are SAC's usual hyperparameters (Haarnoja et al. 2018) at GPU scale.
+
+    Each training step brax steps `num_envs` envs once and then makes `grad_updates_per_step`
+    gradient updates on batches of `batch_size`; `grad_updates_per_step == num_envs` is
+    standard SAC's one update per env step. `num_timesteps` includes the `min_replay_size`
+    prefill steps; `max_replay_size=None` keeps every transition (a buffer of `num_timesteps`).
+    """
+
+    num_timesteps: int = 5_000_000
+    num_envs: int = 128
+    batch_size: int = 256
+    learning_rate: float = 3e-4
+    discounting: float = 0.99
+    reward_scaling: float = 1.0
+    tau: float = 0.005
+    min_replay_size: int = 10_000
+    max_replay_size: int | None = None
+    grad_updates_per_step: int = 128
+    normalize_observations: bool = True
+    episode_length: int = 1000
+    num_evals: int = 26
+    num_eval_envs: int = 128
+    hidden_layer_sizes: tuple[int, ...] = (256, 256)  # policy and both Q networks
+    seed: int = 0
+
+    def updates_per_env_step(self) -> float:
+        """Gradient updates per env step (1 in standard SAC)."""
+        return self.grad_updates_per_step / self.num_envs
+
+
+def sac_gpu_config(**overrides) -> SACConfig:
+    """A GPU SAC run: 128 envs x 128 updates per step (one per env step); not measured on a GPU."""
+    return dataclasses.replace(SACConfig(), **overrides)
+
+
+def sac_cpu_config(**overrides) -> SACConfig:
+    """A CPU SAC run: 16 envs x 16 updates per step (one update per env step), 1M steps, 26 evals."""
+    # Measured for walker2d on a 2-core Intel Xeon (brax SAC, batch 256, 256x256 nets; env
+    # steps/s of training epochs, evals excluded): 4 envs x 4 updates 79-85 (a second job
+    # sharing the CPU), 16 x 16 99-106, 64 x 64 99, 16 x 16 over 2 XLA host devices 107; at
+    # one update per env step the updates (about 8 ms each) bound it, not MJX (16 x 4: 270).
+    # So 1M steps take about 2.8 h there; 16 envs keep the policy lag per step small.
+    # Evals step every eval env for all 1000 steps (fallen walkers included): 10-65 s for 8.
+    base = SACConfig(
+        num_timesteps=1_000_000,
+        num_envs=16,
+        grad_updates_per_step=16,
+        num_evals=26,
+        num_eval_envs=8,
+    )
+    return dataclasses.replace(base, **overrides)
+
+
 class Snapshot(NamedTuple):
     """Policy parameters at one point of training, with its env-step count."""
 
@@ -116,34 +181,45 @@ def highest_matmul_precision() -> Iterator[None]:
         yield
 
 
-def network_spec(observation_size: int, action_size: int, config: PPOConfig) -> dict[str, Any]:
+def network_spec(observation_size: int, action_size: int, config: PPOConfig | SACConfig) -> dict[str, Any]:
     """The JSON-able description `load_policy` rebuilds the policy network from."""
+    if isinstance(config, SACConfig):
+        algorithm, kwargs = "sac", {"hidden_layer_sizes": list(config.hidden_layer_sizes)}
+    else:
+        algorithm, kwargs = "ppo", {
+            "policy_hidden_layer_sizes": list(config.policy_hidden_layer_sizes),
+            "value_hidden_layer_sizes": list(config.value_hidden_layer_sizes),
+        }
     return {
         "format": NETWORK_FORMAT,
-        "algorithm": "ppo",
+        "algorithm": algorithm,
         "observation_size": int(observation_size),
         "action_size": int(action_size),
         "normalize_observations": bool(config.normalize_observations),
-        "factory_kwargs": {
-            "policy_hidden_layer_sizes": list(config.policy_hidden_layer_sizes),
-            "value_hidden_layer_sizes": list(config.value_hidden_layer_sizes),
-        },
+        "factory_kwargs": kwargs,
     }
 
 
-def _make_networks(spec: dict[str, Any]) -> ppo_networks.PPONetworks:
-    """Rebuilds brax's PPO networks from a `network_spec`."""
-    if spec.get("format") != NETWORK_FORMAT or spec.get("algorithm") != "ppo":
+_FACTORIES = {"ppo": ppo_networks.make_ppo_networks, "sac": sac_networks.make_sac_networks}
+
+
+def _make_networks(spec: dict[str, Any]) -> ppo_networks.PPONetworks | sac_networks.SACNetworks:
+    """Rebuilds brax's PPO or SAC networks from a `network_spec`."""
+    if spec.get("format") != NETWORK_FORMAT or spec.get("algorithm") not in _FACTORIES:
         raise ValueError(f"unsupported policy spec (format {spec.get('format')!r}, algorithm {spec.get('algorithm')!r})")
     kw = {k: tuple(v) for k, v in spec["factory_kwargs"].items()}
     preprocess = running_statistics.normalize if spec["normalize_observations"] else (lambda x, y: x)
-    return ppo_networks.make_ppo_networks(
+    return _FACTORIES[spec["algorithm"]](
         spec["observation_size"], spec["action_size"], preprocess_observations_fn=preprocess, **kw
     )
 
 
-def _make_act(networks: ppo_networks.PPONetworks) -> Callable[..., jax.Array]:
-    """`act(params, obs, rng, deterministic)`: tanh(mean) or a sample of the policy's tanh-Gaussian."""
+def _make_act(networks: ppo_networks.PPONetworks | sac_networks.SACNetworks) -> Callable[..., jax.Array]:
+    """`act(params, obs, rng, deterministic)`: tanh(mean) or a sample of the policy's tanh-Gaussian.
+
+    PPO and SAC policies alike: brax gives both a `NormalTanhDistribution` head, whose mode is
+    tanh(mean) and whose sample is tanh of a Gaussian sample (as brax's inference functions).
+    """
     dist = networks.parametric_action_distribution
 
     def act(params, obs: jax.Array, rng: jax.Array, deterministic: bool = False) -> jax.Array:
@@ -155,7 +231,7 @@ def _make_act(networks: ppo_networks.PPONetworks) -> Callable[..., jax.Array]:
     return act
 
 
-def _param_template(networks: ppo_networks.PPONetworks, observation_size: int) -> tuple[Any, Any]:
+def _param_template(networks: ppo_networks.PPONetworks | sac_networks.SACNetworks, observation_size: int) -> tuple[Any, Any]:
     """Freshly initialised (normalizer, policy) params: the structure files are restored into."""
     norm = running_statistics.init_state(specs.Array((observation_size,), jnp.dtype("float32")))
     return norm, networks.policy_network.init(jax.random.PRNGKey(0))
@@ -282,8 +358,110 @@ def train_ppo(
     return snapshots, spec
 
 
-def config_to_json(config: PPOConfig) -> dict[str, Any]:
-    """A PPOConfig as a JSON-able dict."""
+def _recording_sac_factory(hidden_layer_sizes: tuple[int, ...], record: list):
+    """brax's `make_sac_networks`, whose policy `init` appends the params it makes to `record`.
+
+    brax SAC initialises its policy with one eager `policy_network.init` call; recording it
+    gives the step-0 snapshot (the parameters training starts from) without a checkpoint.
+    """
+
+    def factory(observation_size, action_size, preprocess_observations_fn=types.identity_observation_preprocessor):
+        nets = sac_networks.make_sac_networks(
+            observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
+            hidden_layer_sizes=hidden_layer_sizes,
+        )
+
+        def init(key):
+            params = nets.policy_network.init(key)
+            if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(params)):
+                record.append(params)
+            return params
+
+        return nets.replace(policy_network=dataclasses.replace(nets.policy_network, init=init))
+
+    return factory
+
+
+def _read_checkpoint(path: Path, template: tuple[Any, Any]) -> tuple[Any, Any]:
+    """(normalizer, policy params) from a brax checkpoint, as host numpy in `template`'s structure."""
+    from brax.training import checkpoint
+
+    norm, policy = checkpoint.load(path)
+    norm = flax.serialization.from_state_dict(template[0], flax.serialization.to_state_dict(norm))
+    policy = flax.serialization.from_state_dict(template[1], flax.serialization.to_state_dict(policy))
+    return jax.tree.map(np.asarray, (norm, policy))
+
+
+def train_sac(
+    env,
+    config: SACConfig,
+    on_snapshot: Callable[[Snapshot], None] = lambda s: None,
+    on_eval: Callable[[int, dict[str, float]], None] = lambda step, metrics: None,
+) -> tuple[list[Snapshot], dict[str, Any]]:
+    """Trains brax SAC on `env` (a brax Env without its own time limit) at highest matmul precision.
+
+    The contract is `train_ppo`'s: one snapshot per eval plus the initial one, `on_eval` after
+    every eval. brax 0.14.2's `sac.train` has no parameter callback, so each eval's parameters
+    come back from the checkpoint brax writes just before that eval (`checkpoint_logdir`, a
+    temporary directory here, each checkpoint deleted once read); the initial parameters are
+    recorded as brax creates them.
+
+    Returns:
+      (snapshots in training order, network spec for `save_policy`).
+    """
+    from brax.training.agents.sac import train as sac
+
+    brax_compat.install()
+    spec = network_spec(env.observation_size, env.action_size, config)
+    template = _param_template(_make_networks(spec), env.observation_size)
+    snapshots: list[Snapshot] = []
+    initial: list = []
+    start = time.time()
+
+    with tempfile.TemporaryDirectory(prefix="jaxplan_sac_") as ckpt_dir:
+
+        def progress_fn(step, metrics):
+            step = int(step)
+            if step == 0:
+                norm = running_statistics.init_state(specs.Array((env.observation_size,), jnp.dtype("float32")))
+                params = jax.device_get((norm, initial[0]))
+            else:
+                path = Path(ckpt_dir) / f"{step:012d}"
+                params = _read_checkpoint(path, template)
+                shutil.rmtree(path, ignore_errors=True)
+            snap = Snapshot(step, params, time.time() - start)
+            snapshots.append(snap)
+            on_snapshot(snap)
+            on_eval(step, {k: float(np.asarray(v)) for k, v in metrics.items() if np.ndim(v) == 0})
+
+        with highest_matmul_precision():
+            sac.train(
+                environment=env,
+                num_timesteps=config.num_timesteps,
+                episode_length=config.episode_length,
+                num_envs=config.num_envs,
+                num_eval_envs=config.num_eval_envs,
+                learning_rate=config.learning_rate,
+                discounting=config.discounting,
+                seed=config.seed,
+                batch_size=config.batch_size,
+                num_evals=config.num_evals,
+                normalize_observations=config.normalize_observations,
+                max_devices_per_host=1,
+                reward_scaling=config.reward_scaling,
+                tau=config.tau,
+                min_replay_size=config.min_replay_size,
+                max_replay_size=config.max_replay_size,
+                grad_updates_per_step=config.grad_updates_per_step,
+                network_factory=_recording_sac_factory(tuple(config.hidden_layer_sizes), initial),
+                progress_fn=progress_fn,
+                checkpoint_logdir=ckpt_dir,
+            )
+    return snapshots, spec
+
+
+def config_to_json(config: PPOConfig | SACConfig) -> dict[str, Any]:
+    """A PPOConfig or SACConfig as a JSON-able dict."""
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items()}
 
 
