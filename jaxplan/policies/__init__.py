@@ -1,9 +1,10 @@
-"""jaxplan.policies: behaviour policies (brax PPO) for D4RL-protocol datasets, and the committed ones."""
+"""jaxplan.policies: behaviour policies (brax PPO or SAC) for D4RL-protocol datasets, and the committed ones."""
 
 from jaxplan.policies.behavior import (
     NETWORK_FORMAT,
     LoadedPolicy,
     PPOConfig,
+    SACConfig,
     Snapshot,
     config_to_json,
     cpu_config,
@@ -15,14 +16,18 @@ from jaxplan.policies.behavior import (
     network_spec,
     pick_medium,
     replay_schedule,
+    sac_cpu_config,
+    sac_gpu_config,
     save_policy,
     train_ppo,
+    train_sac,
 )
 
 __all__ = [
     "NETWORK_FORMAT",
     "LoadedPolicy",
     "PPOConfig",
+    "SACConfig",
     "Snapshot",
     "config_to_json",
     "cpu_config",
@@ -34,6 +39,9 @@ __all__ = [
     "network_spec",
     "pick_medium",
     "replay_schedule",
+    "sac_cpu_config",
+    "sac_gpu_config",
     "save_policy",
     "train_ppo",
+    "train_sac",
 ]
