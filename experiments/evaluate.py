@@ -3,7 +3,8 @@
 Usage:
   python experiments/evaluate.py --env hopper --diffuser DD --ensemble-mse E1 --ensemble-nll E2 \
       --delta-mse 0.1 --delta-nll auto --episodes 50 --out DIR
-DD/E1/E2 are training workdirs or exported files (experiments/train_*.py --export). Writes
+  add `--dt DT --methods dd ea_nll dt` for the Decision Transformer baseline (a return reference)
+DD/E1/E2/DT are training workdirs or exported files (experiments/train_*.py --export). Writes
 DIR/evaluate.json and DIR/evaluate.png and prints a table. Episodes are split over all devices;
 several hosts: add --coordinator-address HOST:PORT --num-processes N --process-id I on each
 (process 0 writes the files).
@@ -56,6 +57,29 @@ def evaluate(env_name: str, models, method: str, delta: float, episodes: int, st
     }
 
 
+def evaluate_dt(env_name: str, dt_path: str, target_return: float, episodes: int, steps: int, seed: int) -> dict:
+    """The Decision Transformer over `episodes` parallel episodes: normalized return mean/SE and time."""
+    from jaxplan.planners.dt import DTParams, RewardInObs, make_dt_policy
+    from jaxplan.training.dt import load_dt
+
+    cfg, model, norm = load_dt(dt_path)
+    if cfg.env != env_name:
+        raise SystemExit(f"--dt {dt_path} was trained for {cfg.env}, not {env_name}")
+    env = RewardInObs(envs.make(env_name))
+    run = envs.make_rollout(env, make_dt_policy(cfg, target_return), steps)
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), episodes, DTParams(model, norm)))
+    wall = time.perf_counter() - t0
+    score = envs.normalized_score(env_name, np.asarray(res.returns))
+    lengths = np.asarray(res.lengths)
+    return {
+        "env": env_name, "method": "dt", "target_return": float(target_return), "episodes": episodes, "seed": seed,
+        "return_mean": float(score.mean()), "return_se": float(score.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0,
+        "saved_nfe": None, "env_steps": int(lengths.sum()), "wall_seconds_incl_compile": wall,
+        "seconds_per_100_steps_incl_compile": 100 * wall / max(int(lengths.max()), 1),
+    }
+
+
 def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[float, dict]:
     """EA's delta for a target saved NFE: a 100-step rollout over a grid of thresholds (4 episodes
     each, on `seed`, apart from the reported seeds), the grid from the ensemble's uncertainty on
@@ -77,10 +101,18 @@ def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[fl
     return delta, {"grid": grid.tolist(), "saved": saved.tolist(), "target_saved": target_saved, "seed": seed}
 
 
+def write_rows(args: argparse.Namespace, rows: list[dict], main_process: bool) -> None:
+    """evaluate.json with the rows so far (after every method, so a cut run keeps them); process 0 only."""
+    meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "devices": len(jax.devices()), "args": vars(args)}
+    if main_process:
+        with open(os.path.join(args.out, "evaluate.json"), "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="hopper", choices=envs.names())
-    ap.add_argument("--diffuser", required=True)
+    ap.add_argument("--diffuser", help="trained Decision Diffuser (needed by dd, static, ea_*)")
     ap.add_argument("--ensemble-mse")
     ap.add_argument("--ensemble-nll")
     ap.add_argument("--delta-mse", default="0.1", help="EA-MSE threshold, or 'auto': calibrated to --target-saved")
@@ -90,7 +122,10 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--methods", nargs="+", default=["dd", "static", "ea_mse", "ea_nll"])
+    ap.add_argument("--methods", nargs="+", default=["dd", "static", "ea_mse", "ea_nll"],
+                    choices=["dd", "static", "ea_mse", "ea_nll", "dt"])
+    ap.add_argument("--dt", help="trained Decision Transformer (method dt)")
+    ap.add_argument("--dt-target", type=float, default=None, help="DT's target return (default: the DT paper's high target)")
     ap.add_argument("--out", default="out/evaluate")
     add_distributed_flags(ap)
     args = ap.parse_args()
@@ -100,10 +135,21 @@ def main() -> None:
     os.makedirs(args.out, exist_ok=True)
     ens = {"ea_mse": args.ensemble_mse, "ea_nll": args.ensemble_nll}
     base = args.ensemble_mse or args.ensemble_nll
-    if base is None:
-        raise SystemExit("need --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")
+    planners = [m for m in args.methods if m != "dt"]
+    if planners and (base is None or args.diffuser is None):
+        raise SystemExit("dd, static and ea_* need --diffuser and --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")
+    if "dt" in args.methods and args.dt is None:
+        raise SystemExit("method dt needs --dt (a train_dt.py workdir or export)")
     rows = []
     for m in args.methods:
+        if m == "dt":
+            from jaxplan.planners.dt import TARGET_RETURNS
+
+            target = TARGET_RETURNS[args.env][0] if args.dt_target is None else args.dt_target
+            rows.append(dict(evaluate_dt(args.env, args.dt, target, args.episodes, args.steps, args.seed), dataset=args.dataset_name))
+            say(json.dumps(rows[-1]), flush=True)
+            write_rows(args, rows, main_process)
+            continue
         path = ens.get(m, base)
         if path is None:
             say(f"skipping {m}: no ensemble given")
@@ -121,10 +167,7 @@ def main() -> None:
         row.update(method=m, dataset=args.dataset_name, calibration=calibration)
         rows.append(row)
         say(json.dumps(row), flush=True)
-        meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "devices": len(jax.devices()), "args": vars(args)}
-        if main_process:
-            with open(os.path.join(args.out, "evaluate.json"), "w") as f:  # after every method
-                json.dump({"meta": meta, "rows": rows}, f, indent=1)
+        write_rows(args, rows, main_process)
     if not main_process:
         return
     import matplotlib
@@ -134,6 +177,9 @@ def main() -> None:
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for r in rows:
+        if r["saved_nfe"] is None:  # DT: no denoiser, a return reference line
+            ax.axhline(r["return_mean"], color="gray", ls="--", label=f"{r['method']} (no NFE)")
+            continue
         ax.errorbar(100 * r["saved_nfe"], r["return_mean"], yerr=r["return_se"], fmt="o", capsize=3, label=r["method"])
     ax.set_xlabel("saved NFE (%)")
     ax.set_ylabel("normalized return")
@@ -143,7 +189,8 @@ def main() -> None:
     fig.savefig(os.path.join(args.out, "evaluate.png"), dpi=120)
     print(f"{'method':8s} {'return':>14s} {'saved NFE':>9s} {'s/100 steps':>11s}")
     for r in rows:
-        print(f"{r['method']:8s} {r['return_mean']:6.1f} ± {r['return_se']:5.1f} {r['saved_nfe']:9.1%} {r['seconds_per_100_steps_incl_compile']:11.3f}")
+        saved = "-" if r["saved_nfe"] is None else f"{r['saved_nfe']:.1%}"
+        print(f"{r['method']:8s} {r['return_mean']:6.1f} ± {r['return_se']:5.1f} {saved:>9s} {r['seconds_per_100_steps_incl_compile']:11.3f}")
 
 
 if __name__ == "__main__":
