@@ -1,5 +1,7 @@
 """Environment API: registry, sizes, reset, reset_to, bad actions, scores."""
 
+import concurrent.futures
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -104,16 +106,19 @@ def test_unrolled_line_search_gives_the_same_states_and_restores_mjx():
     original = solver._while_loop_scan
     actions = jax.random.uniform(jax.random.PRNGKey(1), (15, 3), minval=-1, maxval=1)
 
-    def run(env):
+    key = jax.random.PRNGKey(0)
+
+    def lowered(env):
         def body(s, a):
             s = env.step(s, a)
             return s, s.obs
 
-        return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), actions)[1])(jax.random.PRNGKey(0))
+        return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), actions)[1]).lower(key)
 
-    base = run(envs.make("hopper"))
     unrolled_env = envs.make("hopper", unroll_line_search=True)
-    unrolled = run(unrolled_env)
+    programs = [lowered(envs.make("hopper")), lowered(unrolled_env)]  # the patch acts while tracing
     assert unrolled_env.config.unroll_line_search and solver._while_loop_scan is original
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:  # XLA compiles both on the two cores
+        base, unrolled = [c(key) for c in pool.map(lambda p: p.compile(), programs)]
     assert np.isfinite(np.asarray(base)).all()
     np.testing.assert_allclose(np.asarray(unrolled), np.asarray(base), atol=1e-6, rtol=0)

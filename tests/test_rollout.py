@@ -93,31 +93,39 @@ def test_bad_arguments():
         run(jax.random.PRNGKey(0), 0)
 
 
-SHARD_SCRIPT = textwrap.dedent(
-    """
-    import json, jax, jax.numpy as jnp, numpy as np
-    import jaxplan.envs as envs
-    assert len(jax.devices()) == 4, jax.devices()
+def _shard_run(devices) -> dict:
+    """The rollout both sides of the sharding test run: 6 hopper episodes, 30 random steps."""
     env = envs.make("hopper")
     pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (3,), minval=-1, maxval=1) * p)
-    out = {}
-    for label, devs in [("one", jax.devices()[:1]), ("four", jax.devices())]:
-        res = envs.make_rollout(env, pol, 30, keep_trajectory=True, devices=devs)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
-        out[label] = {"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
-                      "obs": np.asarray(res.trajectory["observations"]).tolist(),
-                      "shards": len(res.returns.sharding.device_set) if hasattr(res.returns, "sharding") else 1}
-    print("RESULT" + json.dumps(out))
+    res = envs.make_rollout(env, pol, 30, keep_trajectory=True, devices=devices)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
+    return {"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
+            "obs": np.asarray(res.trajectory["observations"]).tolist(),
+            "shards": len(res.returns.sharding.device_set) if hasattr(res.returns, "sharding") else 1}
+
+
+SHARD_SCRIPT = textwrap.dedent(
+    """
+    import json, sys, jax
+    sys.path.insert(0, sys.argv[1])
+    from test_rollout import _shard_run
+    assert len(jax.devices()) == 4, jax.devices()
+    print("RESULT" + json.dumps(_shard_run(jax.devices())))
     """
 )
 
 
 def test_sharded_rollout_equals_one_device():
+    """4 fake CPU devices (a subprocess: XLA_FLAGS must precede jax) against one, computed here meanwhile."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")][-1]
-    out = json.loads(line[len("RESULT") :])
-    one, four = out["one"], out["four"]
+    here = os.path.dirname(os.path.abspath(__file__))
+    proc = subprocess.Popen([sys.executable, "-c", SHARD_SCRIPT, here], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        one = _shard_run(jax.devices()[:1])  # the other core compiles the 4-device program
+    finally:
+        stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    line = [l for l in stdout.splitlines() if l.startswith("RESULT")][-1]
+    four = json.loads(line[len("RESULT") :])
     assert four["shards"] == 4 and one["shards"] == 1
     np.testing.assert_array_equal(one["lengths"], four["lengths"])
     np.testing.assert_allclose(one["returns"], four["returns"], rtol=1e-5, atol=1e-4)
