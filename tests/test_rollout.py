@@ -94,9 +94,15 @@ def test_bad_arguments():
 
 
 def _shard_run(devices) -> dict:
-    """The rollout both sides of the sharding test run: 6 hopper episodes, 30 random steps."""
-    env = envs.make("hopper")
-    pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (3,), minval=-1, maxval=1) * p)
+    """The rollout both sides of the sharding test run: 6 toy episodes, 30 random steps, a 17-step limit.
+
+    (tests/test_distributed.py shards the planners over 8 devices; the hopper's MJX step is
+    vmapped like any other env step, and compiling it twice cost this test over 2 minutes.)
+    """
+    from toy_env import PointMass
+
+    env = PointMass(episode_length=17)
+    pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (2,), minval=-1, maxval=1) * p)
     res = envs.make_rollout(env, pol, 30, keep_trajectory=True, devices=devices)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
     return {"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
             "obs": np.asarray(res.trajectory["observations"]).tolist(),
@@ -131,6 +137,7 @@ def test_sharded_rollout_equals_one_device():
     np.testing.assert_allclose(one["returns"], four["returns"], rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(one["obs"], four["obs"], rtol=1e-5, atol=1e-4)  # same math, separately compiled
     assert len(one["returns"]) == 6  # 6 episodes on 4 devices: padded to 8, padding dropped
+    assert one["lengths"] == [17] * 6  # masked after the limit
 
 
 def test_stepper_pieces_equal_one_call_rollout():
