@@ -25,3 +25,36 @@ def test_flags_not_in_the_config_are_ignored_and_bad_values_error():
     assert cfg.steps == 3 and cfg.members == 5  # `dim` is no ensemble field
     with pytest.raises(ValueError):
         config_from_args(DiffuserTrainConfig, _parse(["--tiny", "--steps", "0"]), TINY)  # steps must be >= 1
+
+
+def _evaluate_file(tmp_path, name, rows, device="cpu"):
+    import json
+    path = tmp_path / name
+    meta = {"commit": "abc", "device": device, "args": {"dataset_name": "medium-expert", "diffuser": None}}
+    path.write_text(json.dumps({"meta": meta, "rows": rows}))
+    return str(path)
+
+
+def _row(method, episodes, ret, delta=0.5):
+    return {"env": "hopper", "method": method, "delta": delta, "episodes": episodes, "seed": 0, "return_mean": ret,
+            "return_se": 1.0, "saved_nfe": 0.9, "dataset": "medium-expert"}
+
+
+def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta(tmp_path):
+    import pathlib
+    import sys
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+    import make_table1
+    a = _evaluate_file(tmp_path, "a.json", [_row("ea_nll", 10, 2.0), _row("static", 10, 1.0), _row("dt", 10, 45.0)])
+    b = _evaluate_file(tmp_path, "b.json", [_row("ea_nll", 50, 90.0), _row("dd", 3, 19.0, 0.0)], device="NVIDIA H100")
+    rows = make_table1.merge(make_table1.rows_from(a) + make_table1.rows_from(b))
+    assert [r["method"] for r in rows] == ["dd", "static", "ea_nll"]  # dt is no Table I method; paper's order
+    ea = rows[2]
+    assert (ea["return_mean"], ea["episodes"], ea["source"]["device"]) == (90.0, 50, "NVIDIA H100")
+    assert rows[1]["delta"] is None and rows[0]["delta"] == 0.0
+    assert set(ea) >= {"env", "dataset", "method", "return_mean", "return_se", "saved_nfe", "episodes", "delta"}
+    assert "109.1" in make_table1.markdown(rows)  # the paper's EA-NLL figure sits beside ours
+    bad = tmp_path / "bad.json"
+    bad.write_text("[]")
+    with pytest.raises(ValueError):
+        make_table1.rows_from(str(bad))

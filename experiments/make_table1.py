@@ -1,0 +1,115 @@
+"""Table I's rows from `evaluate.py` result files: docs/results/table1.json and a markdown table.
+
+Each row is {"env", "dataset", "method", "return_mean", "return_se", "saved_nfe", "episodes",
+"delta"} (returns normalized x100, saved_nfe a fraction) plus "source": the evaluate file, its
+git commit, command arguments and device, and the training steps of the models it evaluated
+(read from the manifest beside the checkpoint, where there is one). Methods outside Table I
+(e.g. `dt`) are left out. When two files hold the same (env, dataset, method), the one with
+more episodes wins.
+
+Usage: python experiments/make_table1.py docs/results/evaluate_*.json --out docs/results/table1.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+TABLE1_METHODS = ("dd", "static", "ea_mse", "ea_nll", "ea_calibrated")
+PAPER = {  # METHOD.md §5, Table I: (normalized return, saved NFE) per (env, dataset, method)
+    (env, ds, m): v
+    for ds, env, row in [
+        ("medium", "hopper", ((49.9, 0.0), (5.3, 0.987), (54.1, 0.853), (62.1, 0.911))),
+        ("medium", "walker2d", ((74.5, 0.0), (3.9, 0.987), (74.8, 0.921), (52.5, 0.768))),
+        ("medium-replay", "hopper", ((59.8, 0.0), (7.1, 0.987), (72.0, 0.690), (69.7, 0.170))),
+        ("medium-replay", "walker2d", ((62.7, 0.0), (13.3, 0.987), (66.4, 0.913), (62.8, 0.906))),
+        ("medium-expert", "hopper", ((110.0, 0.0), (57.3, 0.989), (109.0, 0.846), (109.1, 0.930))),
+        ("medium-expert", "walker2d", ((78.8, 0.0), (15.6, 0.988), (83.1, 0.969), (80.4, 0.897))),
+    ]
+    for m, v in zip(("dd", "static", "ea_mse", "ea_nll"), row)
+}
+
+
+def training_steps(checkpoint: str | None) -> dict | None:
+    """The manifest's record (steps, device) for a checkpoint, or None if it has no manifest."""
+    if not checkpoint:
+        return None
+    manifest = os.path.join(os.path.dirname(checkpoint), "manifest.json")
+    if not os.path.exists(manifest):
+        return None
+    with open(manifest) as f:
+        entry = json.load(f).get("files", {}).get(os.path.basename(checkpoint))
+    if entry is None:
+        return None
+    return {k: entry[k] for k in ("steps", "paper_steps", "device") if k in entry}
+
+
+def rows_from(path: str) -> list[dict]:
+    """Table I rows of one evaluate.py file, each with its source."""
+    with open(path) as f:
+        data = json.load(f)
+    if "meta" not in data or "rows" not in data:
+        raise ValueError(f"{path}: not an evaluate.py result file (needs 'meta' and 'rows')")
+    meta, args = data["meta"], data["meta"].get("args", {})
+    out = []
+    for r in data["rows"]:
+        if r["method"] not in TABLE1_METHODS:
+            continue
+        ens = args.get("ensemble_mse") if r["method"] == "ea_mse" else args.get("ensemble_nll")
+        out.append({
+            "env": r["env"], "dataset": r.get("dataset") or args.get("dataset_name"), "method": r["method"],
+            "return_mean": r["return_mean"], "return_se": r["return_se"], "saved_nfe": r["saved_nfe"],
+            "episodes": r["episodes"],
+            "delta": None if r["method"] == "static" else r["delta"],  # static: never replans by uncertainty
+            "source": {
+                "file": path, "commit": meta.get("commit"), "device": meta.get("device"), "seed": r.get("seed"),
+                "args": args, "calibration": r.get("calibration"),
+                "diffuser_training": training_steps(args.get("diffuser")),
+                "ensemble_training": training_steps(ens) if r["method"] != "dd" else None,
+            },
+        })
+    return out
+
+
+def merge(rows: list[dict]) -> list[dict]:
+    """One row per (env, dataset, method): the one with most episodes; sorted for reading."""
+    best: dict[tuple, dict] = {}
+    for r in rows:
+        key = (r["env"], r["dataset"], r["method"])
+        if key not in best or r["episodes"] > best[key]["episodes"]:
+            best[key] = r
+    order = {m: i for i, m in enumerate(TABLE1_METHODS)}
+    return sorted(best.values(), key=lambda r: (r["env"], r["dataset"] or "", order[r["method"]]))
+
+
+def markdown(rows: list[dict]) -> str:
+    """Table I as markdown, the paper's figures beside ours where METHOD.md gives them."""
+    lines = ["| env | dataset | method | ours: return +- SE | saved NFE | episodes | delta | device | paper |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        p = PAPER.get((r["env"], r["dataset"], r["method"]))
+        delta = "inf" if r["delta"] is None else f"{r['delta']:.5g}"
+        paper = f"{p[0]} / {100 * p[1]:.1f}%" if p else "-"
+        lines.append(f"| {r['env']} | {r['dataset']} | {r['method']} | {r['return_mean']:.1f} +- {r['return_se']:.1f} | "
+                     f"{100 * r['saved_nfe']:.1f}% | {r['episodes']} | {delta} | {r['source']['device']} | {paper} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("files", nargs="+", help="evaluate.py JSON files")
+    ap.add_argument("--out", default="docs/results/table1.json")
+    args = ap.parse_args()
+    rows = merge([r for path in args.files for r in rows_from(path)])
+    if not rows:
+        raise SystemExit("no Table I rows (dd, static, ea_mse, ea_nll, ea_calibrated) in the files given")
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(rows, f, indent=1)
+    print(markdown(rows))
+    print(f"wrote {len(rows)} rows to {args.out}")
+
+
+if __name__ == "__main__":
+    main()
