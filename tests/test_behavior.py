@@ -107,15 +107,20 @@ def test_sac_policy_save_load_and_act(tmp_path):
 
 
 def test_committed_policies_still_load():
-    """The PPO policies committed under jaxplan/assets/policies/ load unchanged."""
+    """The policies committed under jaxplan/assets/policies/ load as the algorithm their manifest names, and act."""
+    import json
+
     from jaxplan.data.generate import POLICY_DIR
 
     files = sorted(POLICY_DIR.glob("*.msgpack"))
     if not files:
         pytest.skip("no committed policies")
+    manifest = json.loads((POLICY_DIR / "manifest.json").read_text())
+    algorithm = {e["file"]: e["algorithm"].split()[0] for e in manifest["policies"] if e.get("status") == "ready"}
+    assert set(algorithm) == {f.stem for f in files}  # every ready entry has its file, and no file is unlisted
     for f in files:
         pol = behavior.load_policy(f)
-        assert pol.spec["algorithm"] == "ppo"
+        assert pol.spec["algorithm"] == algorithm[f.stem]
         a = pol.act(pol.params, jnp.zeros((pol.spec["observation_size"],)), jax.random.PRNGKey(0), True)
         assert a.shape == (pol.spec["action_size"],) and np.all(np.isfinite(np.asarray(a)))
 
