@@ -18,6 +18,7 @@ import numpy as np
 
 import jaxplan.envs as envs
 from jaxplan.planners.build import LoadedModels, load_models, planner_from_models
+from jaxplan.provenance import run_meta
 
 
 def first_members(models: LoadedModels, m: int) -> LoadedModels:
@@ -57,7 +58,7 @@ def main() -> None:
         })
         print(json.dumps(rows[-1]), flush=True)
     with open(os.path.join(args.out, "ablation_ensemble.json"), "w") as f:
-        json.dump({"device": jax.devices()[0].device_kind, "args": vars(args), "rows": rows}, f, indent=1)
+        json.dump({**run_meta(args=vars(args)), "rows": rows}, f, indent=1)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 import warnings
 
@@ -19,22 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-
-
-def cpu_name() -> str:
-    """The CPU model string (from /proc/cpuinfo) and its core count."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next(l.split(":", 1)[1].strip() for l in f if l.startswith("model name"))
-    except (OSError, StopIteration):
-        model = platform.processor() or "unknown CPU"
-    return f"{model} ({os.cpu_count()} cores)"
-
-
-def device_name() -> str:
-    """What JAX runs on: the GPU's name, or the CPU model."""
-    d = jax.devices()[0]
-    return d.device_kind if d.platform == "gpu" else cpu_name()
+from jaxplan.provenance import cpu_name, device_name
 
 
 def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrides) -> dict:

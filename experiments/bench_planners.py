@@ -24,12 +24,7 @@ from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_pe
 from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
 from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
-
-
-def device_name() -> str:
-    """The accelerator's name, or 'CPU'."""
-    d = jax.devices()[0]
-    return d.device_kind if d.platform != "cpu" else "CPU"
+from jaxplan.provenance import device_name
 
 
 def build(args, env):

@@ -30,6 +30,7 @@ import numpy as np
 from jaxplan.data import Dataset, fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.nets import count_params, make_unet, unet_forward_flops
+from jaxplan.provenance import device_name
 from jaxplan.training import (
     DiffuserTrainConfig,
     EnsembleTrainConfig,
@@ -45,12 +46,6 @@ from jaxplan.training import (
 )
 
 DTYPES = ("float32", "bfloat16")
-
-
-def device_name() -> str:
-    """The accelerator's name, or 'CPU'."""
-    d = jax.devices()[0]
-    return d.device_kind if d.platform != "cpu" else "CPU"
 
 
 def synthetic_dataset(obs_dim: int, act_dim: int, episodes: int, length: int, seed: int = 0) -> Dataset:

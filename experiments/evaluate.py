@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import time
 
 import jax
@@ -25,14 +24,7 @@ import jaxplan.envs as envs
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners import saved_nfe
 from jaxplan.planners.build import load_models, planner_from_models
-
-
-def git_commit() -> str:
-    """The current git commit, or 'unknown'."""
-    try:
-        return subprocess.check_output(["git", "rev-parse", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+from jaxplan.provenance import run_meta
 
 
 def evaluate(env_name: str, models, method: str, delta: float, episodes: int, steps: int, seed: int) -> dict:
@@ -103,7 +95,7 @@ def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[fl
 
 def write_rows(args: argparse.Namespace, rows: list[dict], main_process: bool) -> None:
     """evaluate.json with the rows so far (after every method, so a cut run keeps them); process 0 only."""
-    meta = {"commit": git_commit(), "device": jax.devices()[0].device_kind, "devices": len(jax.devices()), "args": vars(args)}
+    meta = run_meta(args=vars(args))
     if main_process:
         with open(os.path.join(args.out, "evaluate.json"), "w") as f:
             json.dump({"meta": meta, "rows": rows}, f, indent=1)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 
@@ -39,20 +38,7 @@ from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
 from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
 from jaxplan.planners.dt import DTParams, RewardInObs, TARGET_RETURNS, make_dt_policy
-
-
-def device_name() -> str:
-    """The accelerator's name, or 'CPU'."""
-    d = jax.devices()[0]
-    return d.device_kind if d.platform != "cpu" else "CPU"
-
-
-def git_commit() -> str:
-    """The current git commit, or 'unknown'."""
-    try:
-        return subprocess.check_output(["git", "rev-parse", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+from jaxplan.provenance import command_line, device_name, git_commit
 
 
 def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
@@ -209,7 +195,7 @@ def main(argv=None) -> int:
     dd = make_planner(sample, ecfg, pcfg.replace(method="dd", chunk_fractions=(1.0,)))
     ea = make_planner(sample, ecfg, pcfg, delta=delta)
     meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
-            "git_commit": git_commit(), "command": " ".join([os.path.basename(sys.argv[0])] + sys.argv[1:]), "jax": jax.__version__}
+            "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__}
     out = {"table2": [], "episode": [], "batched": []}
     curves: dict = {}
 

@@ -58,3 +58,18 @@ def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta
     bad.write_text("[]")
     with pytest.raises(ValueError):
         make_table1.rows_from(str(bad))
+
+
+def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
+    import re
+
+    from jaxplan import provenance
+
+    meta = provenance.run_meta(seeds=3)
+    assert re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", meta["commit"]) and meta["seeds"] == 3
+    import jax
+
+    on_cpu = jax.devices()[0].platform == "cpu"
+    assert ("cores" in meta["device"]) == on_cpu and meta["devices"] >= 1  # a CPU: its model and core count
+    monkeypatch.chdir(tmp_path)  # outside any git checkout
+    assert provenance.git_commit() == "unknown"
