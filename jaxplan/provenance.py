@@ -15,7 +15,13 @@ import jax
 
 
 def git_commit() -> str:
-    """The current git commit (with '+dirty' when tracked files differ from it), or 'unknown'."""
+    """The current git commit (with '+dirty' when tracked files differ from it), or 'unknown'.
+
+    $JAXPLAN_GIT_COMMIT, when set, is returned as is: a `git archive` snapshot run elsewhere (the
+    device machine) has no .git, so its caller passes the commit it was archived from.
+    """
+    if os.environ.get("JAXPLAN_GIT_COMMIT"):
+        return os.environ["JAXPLAN_GIT_COMMIT"]
     try:
         commit = subprocess.check_output(["git", "rev-parse", "HEAD"], text=True, stderr=subprocess.DEVNULL).strip()
         dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], stderr=subprocess.DEVNULL).returncode == 1

@@ -65,6 +65,7 @@ def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
 
     from jaxplan import provenance
 
+    monkeypatch.delenv("JAXPLAN_GIT_COMMIT", raising=False)
     meta = provenance.run_meta(seeds=3)
     assert re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", meta["commit"]) and meta["seeds"] == 3
     import jax
@@ -73,3 +74,5 @@ def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
     assert ("cores" in meta["device"]) == on_cpu and meta["devices"] >= 1  # a CPU: its model and core count
     monkeypatch.chdir(tmp_path)  # outside any git checkout
     assert provenance.git_commit() == "unknown"
+    monkeypatch.setenv("JAXPLAN_GIT_COMMIT", "abc123")  # a snapshot run away from its checkout
+    assert provenance.run_meta()["commit"] == "abc123"

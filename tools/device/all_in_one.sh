@@ -6,6 +6,7 @@
 # 32, sampling B = 1 / 100, ensemble), then the default env at B = 1 on the same card.
 # $OUT gets 8 files at most: timing.py's 6 files, bench_env json, logs.tgz (logs + the rest).
 set -u
+export JAXPLAN_GIT_COMMIT=${JAXPLAN_GIT_COMMIT:-$(cat COMMIT 2>/dev/null)}  # tools/device/make_snapshot.sh wrote it
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 START=$(date +%s); DEADLINE=${DEADLINE:-560}
 left() { local l=$(( DEADLINE - ($(date +%s) - START) )); [ "$l" -lt "$1" ] && echo "$l" || echo "$1"; }

@@ -6,6 +6,7 @@
 # DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap);
 # ENSEMBLE: the ensemble export; BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s).
 set -u
+export JAXPLAN_GIT_COMMIT=${JAXPLAN_GIT_COMMIT:-$(cat COMMIT 2>/dev/null)}  # tools/device/make_snapshot.sh wrote it
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 START=$(date +%s); DEADLINE=${DEADLINE:-555}
 left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
