@@ -93,9 +93,8 @@ def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[fl
     return delta, {"grid": grid.tolist(), "saved": saved.tolist(), "target_saved": target_saved, "seed": seed}
 
 
-def write_rows(args: argparse.Namespace, rows: list[dict], main_process: bool) -> None:
+def write_rows(args: argparse.Namespace, meta: dict, rows: list[dict], main_process: bool) -> None:
     """evaluate.json with the rows so far (after every method, so a cut run keeps them); process 0 only."""
-    meta = run_meta(args=vars(args))
     if main_process:
         with open(os.path.join(args.out, "evaluate.json"), "w") as f:
             json.dump({"meta": meta, "rows": rows}, f, indent=1)
@@ -132,6 +131,7 @@ def main() -> None:
         raise SystemExit("dd, static and ea_* need --diffuser and --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")
     if "dt" in args.methods and args.dt is None:
         raise SystemExit("method dt needs --dt (a train_dt.py workdir or export)")
+    meta = run_meta(args=vars(args))  # once: the code and machine the run started with
     rows = []
     for m in args.methods:
         if m == "dt":
@@ -140,7 +140,7 @@ def main() -> None:
             target = TARGET_RETURNS[args.env][0] if args.dt_target is None else args.dt_target
             rows.append(dict(evaluate_dt(args.env, args.dt, target, args.episodes, args.steps, args.seed), dataset=args.dataset_name))
             say(json.dumps(rows[-1]), flush=True)
-            write_rows(args, rows, main_process)
+            write_rows(args, meta, rows, main_process)
             continue
         path = ens.get(m, base)
         if path is None:
@@ -159,7 +159,7 @@ def main() -> None:
         row.update(method=m, dataset=args.dataset_name, calibration=calibration)
         rows.append(row)
         say(json.dumps(row), flush=True)
-        write_rows(args, rows, main_process)
+        write_rows(args, meta, rows, main_process)
     if not main_process:
         return
     import matplotlib

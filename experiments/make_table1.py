@@ -13,6 +13,7 @@ Usage: python experiments/make_table1.py docs/results/evaluate_*.json --out docs
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 
@@ -31,15 +32,21 @@ PAPER = {  # METHOD.md §5, Table I: (normalized return, saved NFE) per (env, da
 }
 
 
+@functools.lru_cache(maxsize=None)
+def manifest_files(folder: str) -> dict:
+    """The "files" entries of a model folder's manifest.json ({} without one); read once per folder."""
+    path = os.path.join(folder, "manifest.json")
+    if not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        return json.load(f).get("files", {})
+
+
 def training_steps(checkpoint: str | None) -> dict | None:
     """The manifest's record (steps, device) for a checkpoint, or None if it has no manifest."""
     if not checkpoint:
         return None
-    manifest = os.path.join(os.path.dirname(checkpoint), "manifest.json")
-    if not os.path.exists(manifest):
-        return None
-    with open(manifest) as f:
-        entry = json.load(f).get("files", {}).get(os.path.basename(checkpoint))
+    entry = manifest_files(os.path.dirname(checkpoint)).get(os.path.basename(checkpoint))
     if entry is None:
         return None
     return {k: entry[k] for k in ("steps", "paper_steps", "device") if k in entry}
