@@ -5,6 +5,9 @@
 # a cut run keeps what it measured), then, with what is left, the Figure 4 sweep; inside DEADLINE s.
 # DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap);
 # ENSEMBLE: the ensemble export; BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s).
+# ENSEMBLES: "env:head:hdf5 ..." trained one after another (ENS_SECONDS each) in a background job
+# beside the diffuser, on the same GPU (memory split by XLA_PYTHON_CLIENT_MEM_FRACTION); each is
+# exported as $OUT/ens_<env>_<head>.msgpack. The sweep's files and all logs come back in logs.tgz.
 set -u
 export JAXPLAN_GIT_COMMIT=${JAXPLAN_GIT_COMMIT:-$(cat COMMIT 2>/dev/null)}  # tools/device/make_snapshot.sh wrote it
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
@@ -15,10 +18,20 @@ ENSEMBLE=${ENSEMBLE:-../.data/ensemble_nll.msgpack}
 EVAL_SECONDS=${EVAL_SECONDS:-300}
 DD_SECONDS=${DD_SECONDS:-$(( $(left) - EVAL_SECONDS - 40 ))}
 echo "dd gets ${DD_SECONDS} s of training (batch ${BATCH:-32})"
-timeout $((DD_SECONDS + 60)) python3 experiments/train_diffuser.py --dataset "$DATA" --env hopper --workdir /tmp/dd \
+(
+  for spec in ${ENSEMBLES:-}; do
+    IFS=: read -r e h d <<< "$spec"; n=ens_${e}_${h}
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 timeout $(( ${ENS_SECONDS:-20} + 90 )) python3 experiments/train_ensemble.py --dataset "$d" --env "$e" \
+      --head "$h" --max-seconds ${ENS_SECONDS:-20} --workdir /tmp/$n --no-progress --export "$OUT/$n.msgpack" > /tmp/logs/$n.log 2>&1
+    echo "$n rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/$n.log | tail -2; cp /tmp/$n/log.jsonl /tmp/logs/$n.jsonl 2>/dev/null
+  done
+) &
+ENS_PID=$!
+XLA_PYTHON_CLIENT_MEM_FRACTION=${DD_MEM_FRACTION:-0.5} timeout $((DD_SECONDS + 60)) python3 experiments/train_diffuser.py --dataset "$DATA" --env hopper --workdir /tmp/dd \
   --dim 32 --batch-size ${BATCH:-32} --max-seconds $DD_SECONDS --no-progress --export "$OUT/dd_hopper_me_dim32.msgpack" > /tmp/logs/train_dd.log 2>&1
 echo "dd rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/train_dd.log | tail -3; tail -2 /tmp/dd/log.jsonl
-cp /tmp/dd/log.jsonl "$OUT/dd_log.jsonl" 2>/dev/null
+cp /tmp/dd/log.jsonl /tmp/logs/dd_log.jsonl 2>/dev/null
+wait $ENS_PID
 t=$(( $(left) - 5 )); echo "evaluate gets $t s"
 timeout $t python3 experiments/evaluate.py --env hopper --diffuser "$OUT/dd_hopper_me_dim32.msgpack" --ensemble-nll "$ENSEMBLE" \
   --delta-nll ${DELTA:-0.53566} --episodes ${EPISODES:-20} --methods ${METHODS:-ea_nll static dd} --dataset-name medium-expert \
@@ -27,7 +40,7 @@ echo "evaluate rc=$?"; grep -v warp /tmp/logs/evaluate.log | tail -5; cp /tmp/ev
 t=$(( $(left) - 5 ))
 if [ $t -gt 120 ]; then
   timeout $t python3 experiments/sweep_delta.py --env hopper --diffuser "$OUT/dd_hopper_me_dim32.msgpack" --ensemble "$ENSEMBLE" \
-    --deltas ${DELTAS:-0 0.2 0.53566 1.2 99} --seeds ${SEEDS:-3} --episodes 1 --steps 1000 --out "$OUT" > /tmp/logs/sweep.log 2>&1
+    --deltas ${DELTAS:-0 0.02 0.05 0.1 0.2 0.53566 99} --seeds ${SEEDS:-3} --episodes 1 --steps 1000 --out /tmp/logs/sweep > /tmp/logs/sweep.log 2>&1
   echo "sweep rc=$?"; grep -v warp /tmp/logs/sweep.log | tail -8
 fi
 tar czf "$OUT/logs.tgz" -C /tmp logs; ls -la "$OUT"
