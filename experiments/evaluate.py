@@ -2,7 +2,10 @@
 
 Usage:
   python experiments/evaluate.py --env hopper --diffuser DD --ensemble-mse E1 --ensemble-nll E2 \
-      --delta-mse 0.1 --delta-nll auto --episodes 50 --out DIR
+      --delta-mse select --delta-nll select --methods dd static ea_mse ea_nll ea_calibrated --episodes 50 --out DIR
+  a threshold is a number, 'select' (the largest delta whose return on validation seeds is within
+  --select-tolerance of DD's there) or 'auto' (calibrated on validation seeds to --target-saved);
+  ea_calibrated is EA with the NLL ensemble (else the MSE one) at the 'auto' threshold.
   add `--dt DT --methods dd ea_nll dt` for the Decision Transformer baseline (a return reference)
 DD/E1/E2/DT are training workdirs or exported files (experiments/train_*.py --export). Writes
 DIR/evaluate.json and DIR/evaluate.png and prints a table. Episodes are split over all devices;
@@ -93,6 +96,17 @@ def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[fl
     return delta, {"grid": grid.tolist(), "saved": saved.tolist(), "target_saved": target_saved, "seed": seed}
 
 
+def select(env_name: str, models, grid, tolerance: float, episodes: int, steps: int, seed: int) -> tuple[float, dict]:
+    """EA's delta chosen by return on validation seeds (`seed`, apart from the reported ones): the
+    largest grid value whose mean normalized return is within `tolerance` of DD's (delta 0)."""
+    from jaxplan.planners.calibration import select_by_rollout
+
+    env = envs.make(env_name)
+    policy, params = planner_from_models(models, "ensemble_action", delta=0.0)
+    return select_by_rollout(env, policy, params, np.asarray(grid), lambda r: envs.normalized_score(env_name, r),
+                             tolerance=tolerance, episodes_per_delta=episodes, steps=steps, seed=seed)
+
+
 def write_rows(args: argparse.Namespace, meta: dict, rows: list[dict], main_process: bool) -> None:
     """evaluate.json with the rows so far (after every method, so a cut run keeps them); process 0 only."""
     if main_process:
@@ -106,15 +120,19 @@ def main() -> None:
     ap.add_argument("--diffuser", help="trained Decision Diffuser (needed by dd, static, ea_*)")
     ap.add_argument("--ensemble-mse")
     ap.add_argument("--ensemble-nll")
-    ap.add_argument("--delta-mse", default="0.1", help="EA-MSE threshold, or 'auto': calibrated to --target-saved")
-    ap.add_argument("--delta-nll", default="0.5", help="EA-NLL threshold, or 'auto'")
-    ap.add_argument("--target-saved", type=float, default=0.9, help="saved-NFE target of 'auto' thresholds")
+    ap.add_argument("--delta-mse", default="0.1", help="EA-MSE threshold, 'select' (by validation return) or 'auto' (to --target-saved)")
+    ap.add_argument("--delta-nll", default="0.5", help="EA-NLL threshold, 'select' or 'auto'")
+    ap.add_argument("--target-saved", type=float, default=0.9, help="saved-NFE target of 'auto' thresholds (and of ea_calibrated)")
+    ap.add_argument("--select-grid", type=float, nargs="+", default=[0.01, 0.02, 0.05, 0.1, 0.2, 0.5],
+                    help="thresholds tried by 'select' (delta 0, DD, is always added as the reference)")
+    ap.add_argument("--select-tolerance", type=float, default=5.0, help="normalized points below DD's validation return that 'select' accepts")
+    ap.add_argument("--select-episodes", type=int, default=4, help="validation episodes per threshold for 'select'")
     ap.add_argument("--dataset-name", default="", help="label of the training dataset, for the results")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--methods", nargs="+", default=["dd", "static", "ea_mse", "ea_nll"],
-                    choices=["dd", "static", "ea_mse", "ea_nll", "dt"])
+                    choices=["dd", "static", "ea_mse", "ea_nll", "ea_calibrated", "dt"])
     ap.add_argument("--dt", help="trained Decision Transformer (method dt)")
     ap.add_argument("--dt-target", type=float, default=None, help="DT's target return (default: the DT paper's high target)")
     ap.add_argument("--out", default="out/evaluate")
@@ -124,8 +142,16 @@ def main() -> None:
     main_process = is_main_process()
     say = print if main_process else (lambda *a, **k: None)
     os.makedirs(args.out, exist_ok=True)
-    ens = {"ea_mse": args.ensemble_mse, "ea_nll": args.ensemble_nll}
     base = args.ensemble_mse or args.ensemble_nll
+    ens = {"ea_mse": args.ensemble_mse, "ea_nll": args.ensemble_nll, "ea_calibrated": args.ensemble_nll or args.ensemble_mse}
+    for name in ("delta_mse", "delta_nll"):
+        v = getattr(args, name)
+        if v not in ("auto", "select"):
+            try:
+                if float(v) < 0:
+                    raise ValueError
+            except ValueError:
+                raise SystemExit(f"--{name.replace('_', '-')} must be a threshold >= 0, 'select' or 'auto', got {v!r}")
     planners = [m for m in args.methods if m != "dt"]
     if planners and (base is None or args.diffuser is None):
         raise SystemExit("dd, static and ea_* need --diffuser and --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")
@@ -148,11 +174,15 @@ def main() -> None:
             continue
         models = load_models(args.diffuser, path)
         method = "ensemble_action" if m.startswith("ea") else m
-        delta_arg = {"ea_mse": args.delta_mse, "ea_nll": args.delta_nll}.get(m, "0")
+        delta_arg = {"ea_mse": args.delta_mse, "ea_nll": args.delta_nll, "ea_calibrated": "auto"}.get(m, "0")
         calibration = None
         if delta_arg == "auto":
             delta, calibration = calibrate(args.env, models, args.target_saved, args.seed + 10_000)
             say(f"{m}: delta {delta:.5g} calibrated for {args.target_saved:.0%} saved NFE on seeds apart from the reported ones", flush=True)
+        elif delta_arg == "select":
+            delta, calibration = select(args.env, models, args.select_grid, args.select_tolerance, args.select_episodes,
+                                        args.steps, args.seed + 20_000)
+            say(f"{m}: delta {delta:.5g} selected on validation seeds: {json.dumps(calibration)}", flush=True)
         else:
             delta = float(delta_arg)
         row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed)

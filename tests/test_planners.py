@@ -155,3 +155,37 @@ def test_calibrate_by_rollout_reads_off_the_saved_nfe_curve(parts):
     assert delta == pick_delta(grid, saved, 0.5) and 0.0 <= delta <= 1e6
     with pytest.raises(ValueError, match="non-empty"):
         calibrate_by_rollout(env, make_planner(sample, ecfg, cfg), params, np.array([]), 0.5)
+
+
+def test_pick_delta_by_return_takes_the_largest_threshold_within_tolerance():
+    from jaxplan.planners.calibration import pick_delta_by_return
+
+    d, r = np.array([0.0, 0.1, 0.2, 0.5]), np.array([20.0, 18.0, 10.0, 2.0])
+    assert pick_delta_by_return(d, r, 20.0, 5.0) == 0.1
+    assert pick_delta_by_return(d, r, 20.0, 0.0) == 0.0
+    assert pick_delta_by_return(d, r, 20.0, 100.0) == 0.5
+    assert pick_delta_by_return(d, np.array([20.0, 10.0, 17.0, 2.0]), 20.0, 5.0) == 0.2  # not monotone: the largest that passes
+    assert pick_delta_by_return(d, r, 100.0, 5.0) == 0.0  # none passes: the smallest
+    with pytest.raises(ValueError, match="tolerance"):
+        pick_delta_by_return(d, r, 20.0, -1.0)
+    with pytest.raises(ValueError, match="same shape"):
+        pick_delta_by_return(d, r[:2], 20.0)
+
+
+def test_select_by_rollout_uses_dd_on_validation_seeds_as_the_reference(parts):
+    from jaxplan.planners.calibration import pick_delta_by_return, select_by_rollout
+
+    env, sample, ecfg, params = parts
+    cfg = PlannerConfig(method="ensemble_action", horizon=H, nfe_per_plan=2 * K, chunk_fractions=(1.0,))
+    policy = make_planner(sample, ecfg, cfg)
+    delta, rec = select_by_rollout(env, policy, params, np.array([0.02, 1e6]), lambda r: r, tolerance=0.0,
+                                   episodes_per_delta=2, steps=T, seed=3)
+    assert rec["grid"] == [0.0, 0.02, 1e6]  # delta 0 (DD) added first as the reference
+    assert rec["saved"][0] == 0.0 and rec["reference_return"] == rec["returns"][0]
+    np.testing.assert_allclose(rec["saved"][-1], 1 - 3 / T, rtol=1e-6)
+    assert delta == pick_delta_by_return(np.array(rec["grid"]), np.array(rec["returns"]), rec["returns"][0], 0.0)
+    big, _ = select_by_rollout(env, policy, params, np.array([0.02, 1e6]), lambda r: r, tolerance=np.inf,
+                               episodes_per_delta=2, steps=T, seed=3)
+    assert big == 1e6
+    with pytest.raises(ValueError, match=">= 0"):
+        select_by_rollout(env, policy, params, np.array([-1.0]), lambda r: r)

@@ -69,3 +69,51 @@ def calibrate_by_rollout(
     res = run(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas))
     saved = np.asarray(saved_nfe(res.policy_state)).reshape(grid.size, episodes_per_delta).mean(1)
     return pick_delta(grid, saved, target_saved), saved
+
+
+def pick_delta_by_return(deltas: np.ndarray, returns: np.ndarray, reference: float, tolerance: float = 5.0) -> float:
+    """The largest threshold whose validation return is within `tolerance` of `reference` (DD's
+    return, delta = 0); the smallest threshold if none is (it saves least, so it is safest)."""
+    deltas, returns = np.asarray(deltas, np.float64), np.asarray(returns, np.float64)
+    if deltas.shape != returns.shape or deltas.size == 0:
+        raise ValueError("deltas and returns must be non-empty and of the same shape")
+    if tolerance < 0:
+        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+    ok = returns >= reference - tolerance
+    return float(deltas[ok].max()) if ok.any() else float(deltas.min())
+
+
+def select_by_rollout(
+    env,
+    policy,
+    params,
+    grid: np.ndarray,
+    score_fn,
+    *,
+    tolerance: float = 5.0,
+    episodes_per_delta: int = 4,
+    steps: int = 1000,
+    seed: int = 0,
+) -> tuple[float, dict]:
+    """Delta chosen on validation seeds by return: full episodes for delta = 0 (DD) and every grid
+    value in one batched rollout, then the largest delta within `tolerance` of DD's return.
+
+    `score_fn` maps raw returns to the reported scale (e.g. normalized x100). Use a `seed` apart
+    from the reported ones. Returns (delta, a record of the grid, returns and saved NFE)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxplan.envs.rollout import make_rollout
+    from jaxplan.planners.ensemble_action import saved_nfe
+
+    grid = np.asarray(grid, np.float64)
+    if grid.ndim != 1 or grid.size == 0 or (grid < 0).any():
+        raise ValueError("grid must be a non-empty 1-D array of thresholds >= 0")
+    grid = np.unique(np.concatenate([[0.0], grid]))
+    deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
+    res = make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas))
+    returns = np.asarray(score_fn(np.asarray(res.returns))).reshape(grid.size, episodes_per_delta).mean(1)
+    saved = np.asarray(saved_nfe(res.policy_state)).reshape(grid.size, episodes_per_delta).mean(1)
+    delta = pick_delta_by_return(grid, returns, float(returns[0]), tolerance)
+    return delta, {"grid": grid.tolist(), "returns": returns.tolist(), "saved": saved.tolist(), "reference_return": float(returns[0]),
+                   "tolerance": tolerance, "episodes_per_delta": episodes_per_delta, "steps": steps, "seed": seed, "rule": "largest delta within tolerance of DD's validation return"}

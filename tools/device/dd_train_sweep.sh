@@ -1,7 +1,8 @@
 #!/bin/bash
 # One device call: a longer Decision Diffuser run (U-Net dim 32, the <16 MiB export) on a
 # dataset carried in (no generation on the device), then evaluate.py on it (EA-NLL with the
-# committed NLL ensemble at DELTA, Static, DD; evaluate.json is rewritten after every method, so
+# committed NLL ensemble at DELTA (default 'select': chosen by return on validation seeds), DD, Static,
+# EA at the calibrated threshold, EA-MSE if ENSEMBLES trained ens_hopper_mse; evaluate.json is rewritten after every method, so
 # a cut run keeps what it measured), then, with what is left, the Figure 4 sweep; inside DEADLINE s.
 # DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap);
 # ENSEMBLE: the ensemble export; BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s).
@@ -33,8 +34,10 @@ echo "dd rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/train_dd
 cp /tmp/dd/log.jsonl /tmp/logs/dd_log.jsonl 2>/dev/null
 wait $ENS_PID
 t=$(( $(left) - 5 )); echo "evaluate gets $t s"
-timeout $t python3 experiments/evaluate.py --env hopper --diffuser "$OUT/dd_hopper_me_dim32.msgpack" --ensemble-nll "$ENSEMBLE" \
-  --delta-nll ${DELTA:-0.53566} --episodes ${EPISODES:-20} --methods ${METHODS:-ea_nll static dd} --dataset-name medium-expert \
+MSE=(); [ -f "$OUT/ens_hopper_mse.msgpack" ] && MSE=(--ensemble-mse "$OUT/ens_hopper_mse.msgpack")
+timeout $t python3 experiments/evaluate.py --env hopper --diffuser "$OUT/dd_hopper_me_dim32.msgpack" --ensemble-nll "$ENSEMBLE" "${MSE[@]}" \
+  --delta-nll ${DELTA:-select} --delta-mse ${DELTA_MSE:-select} --select-episodes ${SELECT_EPISODES:-3} --episodes ${EPISODES:-10} \
+  --methods ${METHODS:-ea_nll dd static ea_calibrated ea_mse} --dataset-name medium-expert \
   --out /tmp/eval > /tmp/logs/evaluate.log 2>&1
 echo "evaluate rc=$?"; grep -v warp /tmp/logs/evaluate.log | tail -5; cp /tmp/eval/evaluate.json "$OUT/evaluate_hopper_me.json"
 t=$(( $(left) - 5 ))
