@@ -8,6 +8,9 @@ git commit, command arguments and device, and the training steps of the models i
 more episodes wins.
 
 Usage: python experiments/make_table1.py docs/results/evaluate_*.json --out docs/results/table1.json
+  --calibrated FILE: FILE's EA rows ran at a threshold calibrated to a saved-NFE target but given
+  as a number (e.g. calibrated in an earlier run); they are listed as ea_calibrated, the source
+  saying so ("listed_as_calibrated_from").
 """
 
 from __future__ import annotations
@@ -52,8 +55,8 @@ def training_steps(checkpoint: str | None) -> dict | None:
     return {k: entry[k] for k in ("steps", "paper_steps", "device") if k in entry}
 
 
-def rows_from(path: str) -> list[dict]:
-    """Table I rows of one evaluate.py file, each with its source."""
+def rows_from(path: str, as_calibrated: bool = False) -> list[dict]:
+    """Table I rows of one evaluate.py file, each with its source; `as_calibrated`: its EA rows become ea_calibrated."""
     with open(path) as f:
         data = json.load(f)
     if "meta" not in data or "rows" not in data:
@@ -64,8 +67,9 @@ def rows_from(path: str) -> list[dict]:
         if r["method"] not in TABLE1_METHODS:
             continue
         ens = args.get("ensemble_mse") if r["method"] == "ea_mse" else args.get("ensemble_nll")
+        relabel = as_calibrated and r["method"] in ("ea_mse", "ea_nll")
         out.append({
-            "env": r["env"], "dataset": r.get("dataset") or args.get("dataset_name"), "method": r["method"],
+            "env": r["env"], "dataset": r.get("dataset") or args.get("dataset_name"), "method": "ea_calibrated" if relabel else r["method"],
             "return_mean": r["return_mean"], "return_se": r["return_se"], "saved_nfe": r["saved_nfe"],
             "episodes": r["episodes"],
             "delta": None if r["method"] == "static" else r["delta"],  # static: never replans by uncertainty
@@ -74,6 +78,7 @@ def rows_from(path: str) -> list[dict]:
                 "args": args, "calibration": r.get("calibration"),
                 "diffuser_training": training_steps(args.get("diffuser")),
                 "ensemble_training": training_steps(ens) if r["method"] != "dd" else None,
+                **({"listed_as_calibrated_from": r["method"]} if relabel else {}),
             },
         })
     return out
@@ -106,9 +111,11 @@ def markdown(rows: list[dict]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("files", nargs="+", help="evaluate.py JSON files")
+    ap.add_argument("--calibrated", nargs="*", default=[], metavar="FILE",
+                    help="evaluate.py files whose EA rows ran at a saved-NFE-calibrated threshold: listed as ea_calibrated")
     ap.add_argument("--out", default="docs/results/table1.json")
     args = ap.parse_args()
-    rows = merge([r for path in args.files for r in rows_from(path)])
+    rows = merge([r for path in args.files for r in rows_from(path)] + [r for path in args.calibrated for r in rows_from(path, True)])
     if not rows:
         raise SystemExit("no Table I rows (dd, static, ea_mse, ea_nll, ea_calibrated) in the files given")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)

@@ -54,6 +54,9 @@ def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta
     assert rows[1]["delta"] is None and rows[0]["delta"] == 0.0
     assert set(ea) >= {"env", "dataset", "method", "return_mean", "return_se", "saved_nfe", "episodes", "delta"}
     assert "109.1" in make_table1.markdown(rows)  # the paper's EA-NLL figure sits beside ours
+    cal = make_table1.merge(make_table1.rows_from(a, as_calibrated=True))
+    assert [r["method"] for r in cal] == ["static", "ea_calibrated"]  # only EA rows are relabelled
+    assert cal[1]["source"]["listed_as_calibrated_from"] == "ea_nll" and "listed_as_calibrated_from" not in cal[0]["source"]
     bad = tmp_path / "bad.json"
     bad.write_text("[]")
     with pytest.raises(ValueError):
