@@ -107,6 +107,14 @@ def select(env_name: str, models, grid, tolerance: float, episodes: int, steps: 
                              tolerance=tolerance, episodes_per_delta=episodes, steps=steps, seed=seed)
 
 
+def _is_threshold(text: str) -> bool:
+    """Whether `text` is a number >= 0."""
+    try:
+        return float(text) >= 0
+    except ValueError:
+        return False
+
+
 def write_rows(args: argparse.Namespace, meta: dict, rows: list[dict], main_process: bool) -> None:
     """evaluate.json with the rows so far (after every method, so a cut run keeps them); process 0 only."""
     if main_process:
@@ -144,14 +152,9 @@ def main() -> None:
     os.makedirs(args.out, exist_ok=True)
     base = args.ensemble_mse or args.ensemble_nll
     ens = {"ea_mse": args.ensemble_mse, "ea_nll": args.ensemble_nll, "ea_calibrated": args.ensemble_nll or args.ensemble_mse}
-    for name in ("delta_mse", "delta_nll"):
-        v = getattr(args, name)
-        if v not in ("auto", "select"):
-            try:
-                if float(v) < 0:
-                    raise ValueError
-            except ValueError:
-                raise SystemExit(f"--{name.replace('_', '-')} must be a threshold >= 0, 'select' or 'auto', got {v!r}")
+    for flag, v in (("--delta-mse", args.delta_mse), ("--delta-nll", args.delta_nll)):
+        if v not in ("auto", "select") and not _is_threshold(v):
+            raise SystemExit(f"{flag} must be a threshold >= 0, 'select' or 'auto', got {v!r}")
     planners = [m for m in args.methods if m != "dt"]
     if planners and (base is None or args.diffuser is None):
         raise SystemExit("dd, static and ea_* need --diffuser and --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")

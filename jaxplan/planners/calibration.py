@@ -38,6 +38,21 @@ def pick_delta(deltas: np.ndarray, saved: np.ndarray, target_saved: float) -> fl
     return float(d[lo] + w * (d[hi] - d[lo]))
 
 
+def rollout_over_grid(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """One batched rollout of `episodes_per_delta` episodes per threshold of `grid` (an Ensemble
+    Action planner reading `params.delta`): raw returns and saved NFE, each (grid size, episodes)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxplan.envs.rollout import make_rollout
+    from jaxplan.planners.ensemble_action import saved_nfe
+
+    deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
+    res = make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas))
+    shape = (len(grid), episodes_per_delta)
+    return np.asarray(res.returns).reshape(shape), np.asarray(saved_nfe(res.policy_state)).reshape(shape)
+
+
 def calibrate_by_rollout(
     env,
     policy,
@@ -55,19 +70,11 @@ def calibrate_by_rollout(
     (a `PlannerParams`); every grid value gets `episodes_per_delta` episodes of `steps` steps,
     all in one call. Use seeds apart from the reported ones. Returns (delta, saved per grid value).
     """
-    import jax
-    import jax.numpy as jnp
-
-    from jaxplan.envs.rollout import make_rollout
-    from jaxplan.planners.ensemble_action import saved_nfe
-
     grid = np.asarray(grid, np.float64)
     if grid.ndim != 1 or grid.size == 0:
         raise ValueError("grid must be a non-empty 1-D array of thresholds")
-    deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
-    run = make_rollout(env, policy, steps)
-    res = run(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas))
-    saved = np.asarray(saved_nfe(res.policy_state)).reshape(grid.size, episodes_per_delta).mean(1)
+    _, saved = rollout_over_grid(env, policy, params, grid, episodes_per_delta, steps, seed)
+    saved = saved.mean(1)
     return pick_delta(grid, saved, target_saved), saved
 
 
@@ -100,20 +107,12 @@ def select_by_rollout(
 
     `score_fn` maps raw returns to the reported scale (e.g. normalized x100). Use a `seed` apart
     from the reported ones. Returns (delta, a record of the grid, returns and saved NFE)."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxplan.envs.rollout import make_rollout
-    from jaxplan.planners.ensemble_action import saved_nfe
-
     grid = np.asarray(grid, np.float64)
     if grid.ndim != 1 or grid.size == 0 or (grid < 0).any():
         raise ValueError("grid must be a non-empty 1-D array of thresholds >= 0")
     grid = np.unique(np.concatenate([[0.0], grid]))
-    deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
-    res = make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas))
-    returns = np.asarray(score_fn(np.asarray(res.returns))).reshape(grid.size, episodes_per_delta).mean(1)
-    saved = np.asarray(saved_nfe(res.policy_state)).reshape(grid.size, episodes_per_delta).mean(1)
+    returns, saved = rollout_over_grid(env, policy, params, grid, episodes_per_delta, steps, seed)
+    returns, saved = np.asarray(score_fn(returns)).mean(1), saved.mean(1)
     delta = pick_delta_by_return(grid, returns, float(returns[0]), tolerance)
     return delta, {"grid": grid.tolist(), "returns": returns.tolist(), "saved": saved.tolist(), "reference_return": float(returns[0]),
                    "tolerance": tolerance, "episodes_per_delta": episodes_per_delta, "steps": steps, "seed": seed, "rule": "largest delta within tolerance of DD's validation return"}
