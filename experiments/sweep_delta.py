@@ -38,7 +38,7 @@ def sweep(env_name: str, models, deltas, seeds: int, episodes: int, steps: int, 
     run = envs.make_rollout(env, policy, steps)
     params = params._replace(delta=jnp.repeat(jnp.asarray(deltas), per_delta))
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), batch, params))
+    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), batch, params, repeats=len(deltas)))  # same episodes per delta
     wall = time.perf_counter() - t0
     score = envs.normalized_score(env_name, np.asarray(res.returns)).reshape(len(deltas), seeds, episodes)
     replans = np.asarray(res.policy_state.replans).reshape(len(deltas), -1).sum(1)

@@ -166,3 +166,28 @@ def test_stepper_pieces_equal_one_call_rollout():
     np.testing.assert_array_equal(pieces.lengths, whole.lengths)
     np.testing.assert_array_equal(pieces.lengths, np.full(5, 9))  # the time limit stops them all
     np.testing.assert_allclose(pieces.policy_state, whole.policy_state, rtol=1e-6)
+
+
+def test_repeats_run_the_same_episodes_under_each_copy():
+    """repeats=R: copy k of episode i starts where episode i does and draws its keys, so only params differ."""
+    from toy_env import PointMass
+
+    env = PointMass(episode_length=9)
+    draw = jax.vmap(lambda k: jax.random.uniform(k, (2,), minval=-1, maxval=1))
+    pol = envs.Policy(lambda p, o, k: (), lambda p, s, o, a, k: (draw(k) * p[:, None], s))  # p: per-episode scale
+    run = envs.make_rollout(env, pol, 9, keep_trajectory=True)
+    scale = jnp.array([0.5, 0.5, 0.5, 0.5, 0.5, 0.5])
+    same = run(jax.random.PRNGKey(1), 6, scale, repeats=3)
+    obs = np.asarray(same.trajectory["observations"])  # (T, 6): copies at i, i + 2, i + 4
+    np.testing.assert_array_equal(obs[:, 0], obs[:, 2])
+    np.testing.assert_array_equal(obs[:, 1], obs[:, 5])
+    assert not np.allclose(obs[:, 0], obs[:, 1])  # the two distinct episodes differ
+    diff = run(jax.random.PRNGKey(1), 6, scale.at[2:4].set(1.0), repeats=3)
+    dobs = np.asarray(diff.trajectory["observations"])
+    np.testing.assert_array_equal(dobs[0, 0], dobs[0, 2])  # same start ...
+    assert not np.allclose(dobs[1:, 0], dobs[1:, 2])  # ... then the copy with the other param moves otherwise
+    np.testing.assert_array_equal(dobs[:, 0], dobs[:, 4])
+    with pytest.raises(ValueError, match="repeats"):
+        run(jax.random.PRNGKey(1), 6, scale, repeats=4)
+    with pytest.raises(ValueError, match="init_state"):
+        run(jax.random.PRNGKey(1), 6, scale, init_state=jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 6)), repeats=2)

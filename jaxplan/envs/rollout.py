@@ -166,6 +166,10 @@ def make_rollout(
       num_steps: T, env steps to run.
       keep_trajectory: also return time-major observations, actions, rewards, active masks.
       devices: devices to shard episodes over; default `jax.devices()`.
+
+    `run(..., repeats=R)` makes the batch R copies of the same B / R episodes (the same initial
+    states and per-episode keys, episode i + k B / R a copy of episode i): common random numbers,
+    so per-episode params (e.g. one threshold per copy) are compared on the same episodes.
     """
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
@@ -178,15 +182,21 @@ def make_rollout(
     body = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory), out_shardings=replicated if multi_host else None)
     reset = jax.jit(jax.vmap(env.reset))
 
-    def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None) -> RolloutResult:
+    def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None, repeats: int = 1) -> RolloutResult:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if repeats < 1 or batch_size % repeats:
+            raise ValueError(f"repeats must be >= 1 and divide batch_size {batch_size}, got {repeats}")
+        if repeats > 1 and init_state is not None:
+            raise ValueError("repeats > 1 draws its own initial states: leave init_state out")
         n = len(devices)
         padded = -(-batch_size // n) * n
         reset_key, run_key = jax.random.split(rng)
-        keys = jax.random.split(run_key, batch_size)
+        unique = batch_size // repeats
+        tile = lambda x: jnp.tile(x, (repeats,) + (1,) * (x.ndim - 1)) if repeats > 1 else x
+        keys = tile(jax.random.split(run_key, unique))
         if init_state is None:
-            init_state = reset(jax.random.split(reset_key, batch_size))
+            init_state = jax.tree.map(tile, reset(jax.random.split(reset_key, unique)))
         elif init_state.obs.shape[0] != batch_size:
             raise ValueError(f"init_state holds {init_state.obs.shape[0]} episodes, batch_size is {batch_size}")
         pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - batch_size, axis=0)]) if padded > batch_size else x

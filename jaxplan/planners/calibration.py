@@ -39,8 +39,8 @@ def pick_delta(deltas: np.ndarray, saved: np.ndarray, target_saved: float) -> fl
 
 
 def rollout_over_grid(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """One batched rollout of `episodes_per_delta` episodes per threshold of `grid` (an Ensemble
-    Action planner reading `params.delta`): raw returns and saved NFE, each (grid size, episodes)."""
+    """One batched rollout of the same `episodes_per_delta` episodes under every threshold of `grid`
+    (an Ensemble Action planner reading `params.delta`): raw returns and saved NFE, each (grid size, episodes)."""
     import jax
     import jax.numpy as jnp
 
@@ -48,7 +48,8 @@ def rollout_over_grid(env, policy, params, grid: np.ndarray, episodes_per_delta:
     from jaxplan.planners.ensemble_action import saved_nfe
 
     deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
-    res = make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas))
+    # Every threshold runs the same episodes (initial states and keys): differences are the threshold's.
+    res = make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas), repeats=len(grid))
     shape = (len(grid), episodes_per_delta)
     return np.asarray(res.returns).reshape(shape), np.asarray(saved_nfe(res.policy_state)).reshape(shape)
 
