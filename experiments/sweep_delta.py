@@ -1,8 +1,9 @@
 """Threshold sweep (the paper's Figure 4): return and saved NFE against delta, in ONE jitted call.
 
-Every (delta, seed) pair gets its own episodes inside one batch (delta is per episode), so
-the whole grid runs as one `make_rollout` call, and the sampler still runs only for the
-episodes that need a plan.
+Every delta runs the same (seed x episode) episodes (same initial states and keys:
+`make_rollout`'s `repeats`) inside one batch (delta is per episode), so the whole grid runs as
+one `make_rollout` call, deltas are compared on paired episodes, and the sampler still runs
+only for the episodes that need a plan.
 
 Usage: python experiments/sweep_delta.py --env hopper --diffuser DD --ensemble E \
            --deltas 0 0.01 0.05 0.1 0.25 0.5 0.99 --seeds 5 --episodes 10 --out DIR
