@@ -4,7 +4,8 @@
    and prints return, length and D4RL normalized score.
 2. Plans with the committed hopper medium-expert checkpoints (jaxplan/assets/models/, a
    short-budget first training run: see its manifest), replanning every step (DD) or only
-   when the ensemble is uncertain (Ensemble Action, the manifest's calibrated delta), and
+   when the ensemble is uncertain (Ensemble Action at the manifest's two thresholds: the one
+   chosen by return on validation seeds and the one calibrated for 90% saved NFE), and
    prints return, replans, saved NFE and wall-clock side by side. `--untrained` shows the same
    accounting with tiny random-weight planners and a delta sweep in one batch instead.
 """
@@ -107,25 +108,35 @@ def trained_table(batch: int, steps: int) -> None:
     with open(os.path.join(MODELS, "manifest.json")) as f:
         manifest = json.load(f)
     models = load_models(os.path.join(MODELS, "diffuser_dim32.msgpack"), os.path.join(MODELS, "ensemble_nll.msgpack"))
-    delta = float(manifest["ea_nll_delta"]["value"])
+    calibrated = float(manifest["ea_nll_delta"]["value"])
+    selected = manifest.get("ea_nll_delta_selected", {}).get("value")
     env = envs.make("hopper")
     dd_steps = manifest["files"]["diffuser_dim32.msgpack"]["steps"]
     print(f"\n== hopper medium-expert, {batch} episodes x {steps} steps: committed checkpoints ==")
     print(f"   (DD U-Net dim 32 after {dd_steps:,} training steps, far below the paper's budget: see docs/results.md)")
-    print(f"{'planner':18s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
-    for label, method, dl in ((f"EA-NLL (delta={delta:.3g})", "ensemble_action", delta), ("DD", "dd", 0.0)):
+    print(f"{'planner':36s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
+    rows = [("EA-NLL", f"delta={calibrated:.3g}, for 90% saved", calibrated)]
+    if selected is not None:
+        rows.insert(0, ("EA-NLL", f"delta={float(selected):.3g}, by return", float(selected)))
+    rows.append(("DD", "", 0.0))
+    runs = {}
+    for name, note, dl in rows:
+        method = "dd" if name == "DD" else "ensemble_action"
         policy, params = planner_from_models(models, method, delta=dl)
-        run = envs.make_rollout(env, policy, steps)
+        comp = float("nan")
+        if method not in runs:  # one compiled program per method: delta is a traced param
+            runs[method] = envs.make_rollout(env, policy, steps)
+            t0 = time.perf_counter()
+            jax.block_until_ready(runs[method](jax.random.PRNGKey(3), batch, params))  # compile (same shapes as the timed run)
+            comp = time.perf_counter() - t0
         t0 = time.perf_counter()
-        jax.block_until_ready(run(jax.random.PRNGKey(3), batch, params))  # compile (same shapes as the timed run)
-        comp = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        res = jax.block_until_ready(run(jax.random.PRNGKey(4), batch, params))
+        res = jax.block_until_ready(runs[method](jax.random.PRNGKey(4), batch, params))
         dt = time.perf_counter() - t0
         ps = res.policy_state
         score = envs.normalized_score("hopper", np.asarray(res.returns))
+        label = f"{name} ({note})" if note else name
         print(
-            f"{label:18s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
+            f"{label:36s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
             f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:9.1f}"
         )
 
