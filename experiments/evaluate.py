@@ -132,7 +132,10 @@ def main() -> None:
     ap.add_argument("--delta-nll", default="0.5", help="EA-NLL threshold, 'select' or 'auto'")
     ap.add_argument("--target-saved", type=float, default=0.9, help="saved-NFE target of 'auto' thresholds (and of ea_calibrated)")
     ap.add_argument("--select-grid", type=float, nargs="+", default=[0.01, 0.02, 0.05, 0.1, 0.2, 0.5],
-                    help="thresholds tried by 'select' (delta 0, DD, is always added as the reference)")
+                    help="thresholds tried by 'select' for the NLL ensemble (delta 0, DD, is always added as the reference)")
+    ap.add_argument("--select-grid-mse", type=float, nargs="+", default=[0.002, 0.005, 0.01, 0.02, 0.05, 0.1],
+                    help="thresholds tried by 'select' for the MSE ensemble, whose uncertainty (the spread of member means, "
+                         "no predicted variance) runs 1.5-30x below the NLL one's on hopper-ME states (docs/results.md)")
     ap.add_argument("--select-tolerance", type=float, default=5.0, help="normalized points below DD's validation return that 'select' accepts")
     ap.add_argument("--select-episodes", type=int, default=4, help="validation episodes per threshold for 'select'")
     ap.add_argument("--dataset-name", default="", help="label of the training dataset, for the results")
@@ -183,7 +186,8 @@ def main() -> None:
             delta, calibration = calibrate(args.env, models, args.target_saved, args.seed + 10_000)
             say(f"{m}: delta {delta:.5g} calibrated for {args.target_saved:.0%} saved NFE on seeds apart from the reported ones", flush=True)
         elif delta_arg == "select":
-            delta, calibration = select(args.env, models, args.select_grid, args.select_tolerance, args.select_episodes,
+            grid = args.select_grid_mse if path == args.ensemble_mse else args.select_grid
+            delta, calibration = select(args.env, models, grid, args.select_tolerance, args.select_episodes,
                                         args.steps, args.seed + 20_000)
             say(f"{m}: delta {delta:.5g} selected on validation seeds: {json.dumps(calibration)}", flush=True)
         else:
