@@ -122,7 +122,8 @@ def trained_table(batch: int, steps: int) -> None:
     runs = {}
     for name, note, dl in rows:
         method = "dd" if name == "DD" else "ensemble_action"
-        policy, params = planner_from_models(models, method, delta=dl)
+        policy, params = planner_from_models(models, method)
+        params = params._replace(delta=jnp.float32(dl))  # traced: both EA rows share one compiled program
         comp = float("nan")
         if method not in runs:  # one compiled program per method: delta is a traced param
             runs[method] = envs.make_rollout(env, policy, steps)
@@ -145,7 +146,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--planner-steps", type=int, default=60)
+    ap.add_argument("--planner-steps", type=int, default=40)
     ap.add_argument("--planner-batch", type=int, default=2)
     ap.add_argument("--untrained", action="store_true", help="tiny random-weight planners instead of the checkpoints")
     args = ap.parse_args()
