@@ -5,7 +5,7 @@
 # EA at the calibrated threshold, EA-MSE if ENSEMBLES trained ens_hopper_mse; evaluate.json is rewritten after every method, so
 # a cut run keeps what it measured), then, with what is left, the Figure 4 sweep; inside DEADLINE s.
 # DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap);
-# ENSEMBLE: the ensemble export; BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s).
+# ENSEMBLE: the ensemble export; BATCH, DD_SECONDS, GRAD_ACCUM (default 2, the reference's); EVAL_SECONDS=0: train only (default: what is left minus EVAL_SECONDS and 40 s).
 # ENSEMBLES: "env:head:hdf5 ..." trained one after another (ENS_SECONDS each) in a background job
 # beside the diffuser, on the same GPU (memory split by XLA_PYTHON_CLIENT_MEM_FRACTION); each is
 # exported as $OUT/ens_<env>_<head>.msgpack. The sweep's files and all logs come back in logs.tgz.
@@ -29,10 +29,13 @@ echo "dd gets ${DD_SECONDS} s of training (batch ${BATCH:-32})"
 ) &
 ENS_PID=$!
 XLA_PYTHON_CLIENT_MEM_FRACTION=${DD_MEM_FRACTION:-0.5} timeout $((DD_SECONDS + 60)) python3 experiments/train_diffuser.py --dataset "$DATA" --env hopper --workdir /tmp/dd \
-  --dim 32 --batch-size ${BATCH:-32} --max-seconds $DD_SECONDS --no-progress --export "$OUT/dd_hopper_me_dim32.msgpack" > /tmp/logs/train_dd.log 2>&1
+  --dim 32 --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --max-seconds $DD_SECONDS --no-progress --export "$OUT/dd_hopper_me_dim32.msgpack" > /tmp/logs/train_dd.log 2>&1
 echo "dd rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/train_dd.log | tail -3; tail -2 /tmp/dd/log.jsonl
 cp /tmp/dd/log.jsonl /tmp/logs/dd_log.jsonl 2>/dev/null
 wait $ENS_PID
+if [ "$EVAL_SECONDS" -eq 0 ]; then  # training only: the models come back and are evaluated elsewhere
+  tar czf "$OUT/logs.tgz" -C /tmp logs; ls -la "$OUT"; exit 0
+fi
 t=$(( $(left) - 5 )); echo "evaluate gets $t s"
 MSE=(); [ -f "$OUT/ens_hopper_mse.msgpack" ] && MSE=(--ensemble-mse "$OUT/ens_hopper_mse.msgpack")
 timeout $t python3 experiments/evaluate.py --env hopper --diffuser "$OUT/dd_hopper_me_dim32.msgpack" --ensemble-nll "$ENSEMBLE" "${MSE[@]}" \
