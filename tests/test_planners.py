@@ -104,6 +104,25 @@ def test_single_member_always_replans(parts):
     np.testing.assert_array_equal(res.policy_state.replans, T)
 
 
+def test_planner_from_models_puts_delta_in_the_params(parts):
+    """One compiled rollout serves any threshold: delta travels in params, not in the policy."""
+    from types import SimpleNamespace
+
+    from jaxplan.planners.build import LoadedModels, planner_from_models
+
+    _, _, ecfg, params = parts
+    dcfg = SimpleNamespace(horizon=H, obs_dim=3, diffusion_steps=K, unet_config=UnetConfig(horizon=H, obs_dim=3, dim=8, dim_mults=(1, 2)))
+    models = LoadedModels(dcfg, SimpleNamespace(ensemble_config=ecfg), params)
+    policy, p_inf = planner_from_models(models, "ensemble_action", delta=float("inf"), chunk_fractions=(1.0,))
+    assert p_inf.delta.dtype == jnp.float32 and float(p_inf.delta) == float("inf")
+    _, p_dd = planner_from_models(models, "dd")
+    assert p_dd.delta is None  # DD and Static read no threshold
+    run = envs.make_rollout(PointMass(), policy, T)  # one policy, so one compiled program, two thresholds
+    never, always = run(jax.random.PRNGKey(42), 2, p_inf), run(jax.random.PRNGKey(42), 2, p_inf._replace(delta=jnp.float32(0.0)))
+    np.testing.assert_array_equal(never.policy_state.replans, 3)  # static: a plan every H - 1 steps
+    np.testing.assert_array_equal(always.policy_state.replans, T)  # delta 0: DD
+
+
 def test_no_need_runs_no_denoiser():
     calls = []
 

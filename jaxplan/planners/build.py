@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import jax.numpy as jnp
+
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.envs.rollout import Policy
 from jaxplan.nets import make_unet
@@ -35,12 +37,16 @@ def planner_from_models(
     models: LoadedModels,
     method: str,
     *,
-    delta: float = 0.0,
+    delta: float | Any = 0.0,
     sampler: SamplerConfig | None = None,
     chunk_fractions: tuple[float, ...] | None = None,
     target_return: float = 0.9,
 ) -> tuple[Policy, PlannerParams]:
-    """The batch policy for `method` ("dd", "static", "ensemble_action") and its params."""
+    """The batch policy for `method` ("dd", "static", "ensemble_action") and its params.
+
+    For "ensemble_action" the threshold travels in the returned params (`params.delta`, a float32
+    scalar or [B] array), not in the policy: `params._replace(delta=...)` reuses one compiled
+    rollout for any threshold."""
     dcfg = models.diffuser_config
     scfg = sampler or SamplerConfig(horizon=dcfg.horizon, obs_dim=dcfg.obs_dim, steps=dcfg.diffusion_steps)
     sample = make_sampler(make_unet(dcfg.unet_config).apply, make_schedule(scfg.steps), scfg)
@@ -49,5 +55,8 @@ def planner_from_models(
         pcfg = pcfg.replace(chunk_fractions=tuple(chunk_fractions))
     elif method == "dd":
         pcfg = pcfg.replace(chunk_fractions=(1.0,))  # DD samples every episode every step
-    policy = make_planner(sample, models.ensemble_config.ensemble_config, pcfg, delta=delta)
-    return policy, models.params
+    policy = make_planner(sample, models.ensemble_config.ensemble_config, pcfg)
+    params = models.params
+    if method == "ensemble_action":
+        params = params._replace(delta=jnp.asarray(delta, jnp.float32))
+    return policy, params
