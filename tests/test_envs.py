@@ -31,6 +31,17 @@ def test_sizes_and_model_options(name, obs, act, nq, nv):
     assert env.sys.opt.ls_iterations == 8
 
 
+@pytest.mark.parametrize("name", ["hopper", "walker2d"])
+def test_step_returns_the_types_reset_returns(name):
+    """Same shapes, dtypes and weak types in and out: a jitted step compiles once, not again on its output."""
+    env = envs.make(name)
+    s0 = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    s1 = jax.eval_shape(env.step, s0, jnp.zeros(env.action_size))
+    assert jax.tree.structure(s0) == jax.tree.structure(s1)
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(s0)[0], jax.tree.leaves(s1)):
+        assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type), jax.tree_util.keystr(path)
+
+
 def test_solver_caps_override_and_validation():
     env = envs.make("hopper", solver_iterations=12, ls_iterations=None)
     assert env.mj_model.opt.iterations == 12 and env.mj_model.opt.ls_iterations == 50
@@ -115,8 +126,9 @@ def test_unrolled_line_search_gives_the_same_states_and_restores_mjx():
 
         return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), actions)[1]).lower(key)
 
-    unrolled_env = envs.make("hopper", unroll_line_search=True)
-    programs = [lowered(envs.make("hopper")), lowered(unrolled_env)]  # the patch acts while tracing
+    # 4 line-search steps (what these models need at most) keep the unrolled program small to compile.
+    unrolled_env = envs.make("hopper", unroll_line_search=True, ls_iterations=4)
+    programs = [lowered(envs.make("hopper", ls_iterations=4)), lowered(unrolled_env)]  # the patch acts while tracing
     assert unrolled_env.config.unroll_line_search and solver._while_loop_scan is original
     with concurrent.futures.ThreadPoolExecutor(2) as pool:  # XLA compiles both on the two cores
         base, unrolled = [c(key) for c in pool.map(lambda p: p.compile(), programs)]

@@ -173,20 +173,23 @@ class LocomotionEnv(Env):
         x_velocity = jnp.where(ok, x_velocity, 0.0)
 
         healthy = self._is_healthy(data) if self.config.terminate_when_unhealthy else True
-        terminated = jnp.where(ok & healthy, 0.0, 1.0)
+        # Flags as strong float32 (not weak-typed Python-float results): the state step returns then has
+        # the types reset returns, so a jitted step compiles once, not again on its own output.
+        one, zero = jnp.ones((), jnp.float32), jnp.zeros((), jnp.float32)
+        terminated = jnp.where(ok & healthy, zero, one)
         step_count = state.info["step_count"] + 1
         if self.config.episode_length is None:
             truncated = jnp.zeros((), jnp.float32)
         else:
             truncated = jnp.where(
-                (step_count >= self.config.episode_length) & (terminated == 0), 1.0, 0.0
+                (step_count >= self.config.episode_length) & (terminated == 0), one, zero
             )
         info = dict(state.info, step_count=step_count, terminated=terminated, truncated=truncated)
         metrics = dict(
             state.metrics,
             x_position=data.qpos[0],
             x_velocity=x_velocity,
-            nonfinite_action=jnp.where(finite_action, 0.0, 1.0),
+            nonfinite_action=jnp.where(finite_action, zero, one),
         )
         done = jnp.maximum(terminated, truncated)
         return state.replace(
