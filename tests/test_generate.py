@@ -70,10 +70,16 @@ def test_random_dataset_file(tmp_path):
     assert set(back.infos) == {"qpos", "qvel"}
 
 
-def test_collect_is_deterministic_and_cuts_at_budget(policy_dir, tmp_path):
+@pytest.fixture(scope="module")
+def chunk_cache():
+    """Compiled chunks shared by the tests of this module (one behaviour-policy compile)."""
+    return {}
+
+
+def test_collect_is_deterministic_and_cuts_at_budget(policy_dir, tmp_path, chunk_cache):
     env = envs.make("hopper", episode_length=T)
     pol = behavior.load_policy(policy_dir / "hopper_medium")
-    chunk_fn = generate.make_chunk_fn(env, pol.act, T)
+    chunk_fn = generate.cached_chunk_fn(chunk_cache, env, "hopper", pol, T)
     kw = dict(key=jax.random.PRNGKey(0), batch_episodes=2, episode_length=T, chunk_fn=chunk_fn)
     a = generate.collect(env, pol.act, pol.params, 77, **kw)
     b = generate.collect(env, pol.act, pol.params, 77, **kw)
@@ -90,9 +96,10 @@ def test_collect_is_deterministic_and_cuts_at_budget(policy_dir, tmp_path):
     assert digests[0] == digests[1]
 
 
-def test_replay_follows_snapshot_budgets(policy_dir):
+def test_replay_follows_snapshot_budgets(policy_dir, chunk_cache):
     cfg = generate.GenerateConfig(steps=10**6, batch_episodes=2, episode_length=T)
-    data = generate.make_dataset("hopper", "medium-replay", cfg, policy_dir=policy_dir)
+    data = generate.make_dataset("hopper", "medium-replay", cfg, policy_dir=policy_dir, chunk_cache=chunk_cache)
+    assert len(chunk_cache) == 1  # both snapshots (and the collect test's policy) share one compiled chunk
     assert len(data) == generate.replay_steps("hopper", policy_dir) == 100
     _check_layout(data, "hopper", cuts=(60,))
     assert data.metadata["dataset"] == "medium-replay"

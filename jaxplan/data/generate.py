@@ -33,6 +33,7 @@ __all__ = [
     "GenerateConfig",
     "collect",
     "flatten_chunk",
+    "cached_chunk_fn",
     "make_chunk_fn",
     "make_dataset",
     "random_act",
@@ -213,19 +214,33 @@ def _manifest_entry(manifest: dict[str, Any], env_name: str, level: str) -> dict
     raise FileNotFoundError(f"no committed {env_name} {level} policy in the manifest")
 
 
-def _policy_part(env, env_name: str, level: str, steps: int, key, config: GenerateConfig, policy_dir: Path, progress) -> Dataset:
+def cached_chunk_fn(cache: dict | None, env, env_name: str, policy, episode_length: int):
+    """`make_chunk_fn` for a loaded behaviour policy, shared through `cache` by every policy of the
+    same network spec (its `act` depends on the spec alone; the params are an argument): one
+    compile for medium and expert, or for all replay snapshots."""
+    if cache is None:
+        return make_chunk_fn(env, policy.act, episode_length)
+    key = (env_name, episode_length, json.dumps(policy.spec, sort_keys=True))
+    if key not in cache:
+        cache[key] = make_chunk_fn(env, policy.act, episode_length)
+    return cache[key]
+
+
+def _policy_part(env, env_name: str, level: str, steps: int, key, config: GenerateConfig, policy_dir: Path, progress,
+                 cache: dict | None = None) -> Dataset:
     """`steps` of the committed `level` policy, with metadata."""
     from jaxplan.policies import load_policy
 
     entry = _manifest_entry(load_manifest(policy_dir), env_name, level)
     policy = load_policy(Path(policy_dir) / entry["file"])
     data = collect(env, policy.act, policy.params, steps, key=key, batch_episodes=config.batch_episodes,
-                   episode_length=config.episode_length, progress=progress)
+                   episode_length=config.episode_length, progress=progress,
+                   chunk_fn=cached_chunk_fn(cache, env, env_name, policy, config.episode_length))
     meta = {"policy": entry["file"], "level": level, "policy_status": entry.get("status", "ready")}
     return dataclasses.replace(data, metadata=meta)
 
 
-def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Path, progress) -> Dataset:
+def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Path, progress, cache: dict | None = None) -> Dataset:
     """Rollouts of the medium run's training snapshots, each for the env steps training gave it."""
     from jaxplan.policies import load_policy
 
@@ -235,13 +250,13 @@ def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Pa
         raise FileNotFoundError(f"the {env_name} medium entry lists no replay_snapshots")
     parts = []
     budget = config.steps  # a cap, so --steps can shrink the replay set for tests
-    chunk_fn = None
+    cache = {} if cache is None else cache
     for k, snap in enumerate(snaps):
         steps = min(int(snap["steps_until_next"]), budget)
         if steps <= 0:
             break
         policy = load_policy(Path(policy_dir) / snap["file"])
-        chunk_fn = chunk_fn or make_chunk_fn(env, policy.act, config.episode_length)
+        chunk_fn = cached_chunk_fn(cache, env, env_name, policy, config.episode_length)
         parts.append(collect(env, policy.act, policy.params, steps, key=jax.random.fold_in(key, k),
                              batch_episodes=config.batch_episodes, episode_length=config.episode_length,
                              chunk_fn=chunk_fn, progress=progress))
@@ -263,11 +278,13 @@ def make_dataset(
     *,
     policy_dir: Path = POLICY_DIR,
     progress: Callable[[int], None] = lambda n: None,
+    chunk_cache: dict | None = None,
 ) -> Dataset:
     """Builds one D4RL-protocol dataset (`DATASETS`) for `env_name`, with a `metadata` record.
 
     `config.steps` is the size of `random`, `medium`, `expert`, of each half of
     `medium-expert`, and a cap on `medium-replay` (whose natural size is `replay_steps`).
+    `chunk_cache`: a dict shared across calls reuses compiled chunks (`cached_chunk_fn`).
     """
     import jaxplan.envs as envs
 
@@ -275,18 +292,19 @@ def make_dataset(
         raise ValueError(f"unknown dataset {dataset!r}; valid: {DATASETS}")
     env = envs.make(env_name, episode_length=config.episode_length)
     key = jax.random.PRNGKey(config.seed)
+    cache = {} if chunk_cache is None else chunk_cache
     if dataset == "random":
         data = collect(env, random_act(env.action_size), None, config.steps, key=key,
                        batch_episodes=config.batch_episodes, episode_length=config.episode_length, progress=progress)
         data = dataclasses.replace(data, metadata={"policy": "uniform random actions in [-1, 1]", "level": "random"})
     elif dataset in ("medium", "expert"):
-        data = _policy_part(env, env_name, dataset, config.steps, key, config, policy_dir, progress)
+        data = _policy_part(env, env_name, dataset, config.steps, key, config, policy_dir, progress, cache)
     elif dataset == "medium-expert":
-        parts = [_policy_part(env, env_name, lvl, config.steps, jax.random.fold_in(key, i), config, policy_dir, progress)
+        parts = [_policy_part(env, env_name, lvl, config.steps, jax.random.fold_in(key, i), config, policy_dir, progress, cache)
                  for i, lvl in enumerate(("medium", "expert"))]
         data = concatenate(parts)
     else:
-        data = _replay_part(env, env_name, key, config, policy_dir, progress)
+        data = _replay_part(env, env_name, key, config, policy_dir, progress, cache)
     stats = episode_stats(data, env_name)
     meta = {
         **data.metadata,
