@@ -35,21 +35,28 @@ def pd_policy(nu: int):
     )
 
 
-def random_policy(nu: int):
-    return envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (nu,), minval=-1.0, maxval=1.0))
+def scripted_policy(nu: int):
+    """Uniform random actions (params False) or the PD controller (params True): one compiled
+    rollout serves both, since the choice is a traced argument."""
+
+    def act(use_pd, o, k):
+        pd = jnp.clip(-o[2 : 2 + nu] - 0.1 * o[-nu:] - o[1], -1.0, 1.0)
+        return jnp.where(use_pd, pd, jax.random.uniform(k, (nu,), minval=-1.0, maxval=1.0))
+
+    return envs.per_episode_policy(act)
 
 
 def rollout_table(batch: int, steps: int) -> None:
     """Part 1: batched rollouts of two simple policies on both environments."""
-    print(f"\n== {batch} episodes x {steps} steps per row, one jitted lax.scan each ==")
+    print(f"\n== {batch} episodes x {steps} steps per row, one jitted lax.scan each (one compile per env) ==")
     print(f"{'env':9s} {'policy':7s} {'return':>16s} {'length':>7s} {'score':>7s} {'env-steps/s':>12s}  (masked steps included)")
     for name in envs.names():
         env = envs.make(name, episode_length=steps)
-        for label, pol in (("random", random_policy(env.action_size)), ("PD", pd_policy(env.action_size))):
-            run = envs.make_rollout(env, pol, steps)
-            jax.block_until_ready(run(jax.random.PRNGKey(0), batch))  # compile
+        run = envs.make_rollout(env, scripted_policy(env.action_size), steps)
+        jax.block_until_ready(run(jax.random.PRNGKey(0), batch, jnp.bool_(False)))  # compile, once for both rows
+        for label, use_pd in (("random", False), ("PD", True)):
             t0 = time.perf_counter()
-            res = jax.block_until_ready(run(jax.random.PRNGKey(1), batch))
+            res = jax.block_until_ready(run(jax.random.PRNGKey(1), batch, jnp.bool_(use_pd)))
             dt = time.perf_counter() - t0
             ret = np.asarray(res.returns)
             score = envs.normalized_score(name, ret)
