@@ -217,7 +217,8 @@ def _manifest_entry(manifest: dict[str, Any], env_name: str, level: str) -> dict
 def cached_chunk_fn(cache: dict | None, env, env_name: str, policy, episode_length: int):
     """`make_chunk_fn` for a loaded behaviour policy, shared through `cache` by every policy of the
     same network spec (its `act` depends on the spec alone; the params are an argument): one
-    compile for medium and expert, or for all replay snapshots."""
+    compile for medium and expert, or for all replay snapshots. One cache serves one env
+    configuration per (env_name, episode_length), as `make_dataset` builds them."""
     if cache is None:
         return make_chunk_fn(env, policy.act, episode_length)
     key = (env_name, episode_length, json.dumps(policy.spec, sort_keys=True))
