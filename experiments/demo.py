@@ -129,8 +129,7 @@ def trained_table(batch: int, steps: int) -> None:
     runs = {}
     for name, note, dl in rows:
         method = "dd" if name == "DD" else "ensemble_action"
-        policy, params = planner_from_models(models, method)
-        params = params._replace(delta=jnp.float32(dl))  # traced: both EA rows share one compiled program
+        policy, params = planner_from_models(models, method, delta=dl)  # delta goes in params: both EA rows share one program
         comp = float("nan")
         if method not in runs:  # one compiled program per method: delta is a traced param
             runs[method] = envs.make_rollout(env, policy, steps)

@@ -228,7 +228,7 @@ def cached_chunk_fn(cache: dict | None, env, env_name: str, policy, episode_leng
 
 
 def _policy_part(env, env_name: str, level: str, steps: int, key, config: GenerateConfig, policy_dir: Path, progress,
-                 cache: dict | None = None) -> Dataset:
+                 cache: dict) -> Dataset:
     """`steps` of the committed `level` policy, with metadata."""
     from jaxplan.policies import load_policy
 
@@ -241,7 +241,7 @@ def _policy_part(env, env_name: str, level: str, steps: int, key, config: Genera
     return dataclasses.replace(data, metadata=meta)
 
 
-def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Path, progress, cache: dict | None = None) -> Dataset:
+def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Path, progress, cache: dict) -> Dataset:
     """Rollouts of the medium run's training snapshots, each for the env steps training gave it."""
     from jaxplan.policies import load_policy
 
@@ -251,7 +251,6 @@ def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Pa
         raise FileNotFoundError(f"the {env_name} medium entry lists no replay_snapshots")
     parts = []
     budget = config.steps  # a cap, so --steps can shrink the replay set for tests
-    cache = {} if cache is None else cache
     for k, snap in enumerate(snaps):
         steps = min(int(snap["steps_until_next"]), budget)
         if steps <= 0:

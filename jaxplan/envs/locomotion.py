@@ -179,7 +179,7 @@ class LocomotionEnv(Env):
         terminated = jnp.where(ok & healthy, zero, one)
         step_count = state.info["step_count"] + 1
         if self.config.episode_length is None:
-            truncated = jnp.zeros((), jnp.float32)
+            truncated = zero
         else:
             truncated = jnp.where(
                 (step_count >= self.config.episode_length) & (terminated == 0), one, zero

@@ -5,7 +5,8 @@
 # EA at the calibrated threshold, EA-MSE if ENSEMBLES trained ens_hopper_mse; evaluate.json is rewritten after every method, so
 # a cut run keeps what it measured), then, with what is left, the Figure 4 sweep; inside DEADLINE s.
 # DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap);
-# ENSEMBLE: the ensemble export; BATCH, DD_SECONDS, GRAD_ACCUM (default 2, the reference's); EVAL_SECONDS=0: train only (default: what is left minus EVAL_SECONDS and 40 s).
+# ENSEMBLE: the ensemble export; BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s),
+# GRAD_ACCUM (default 2, the reference's); EVAL_SECONDS=0 trains only (no evaluation or sweep here).
 # ENSEMBLES: "env:head:hdf5 ..." trained one after another (ENS_SECONDS each) in a background job
 # beside the diffuser, on the same GPU (memory split by XLA_PYTHON_CLIENT_MEM_FRACTION); each is
 # exported as $OUT/ens_<env>_<head>.msgpack. The sweep's files and all logs come back in logs.tgz.
