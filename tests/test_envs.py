@@ -138,3 +138,21 @@ def test_unrolled_line_search_and_fixed_newton_give_the_same_states_and_restore_
     np.testing.assert_array_equal(np.asarray(fixed), np.asarray(base))
     with pytest.raises(ValueError, match="fixed_newton_iterations"):
         envs.make("hopper", fixed_newton_iterations=0)
+
+
+def test_solver_patches_name_the_missing_mjx_internal(monkeypatch):
+    """A mujoco-mjx without the patched internals gives a RuntimeError naming it, not an AttributeError."""
+    from mujoco.mjx._src import solver
+
+    from jaxplan.envs.unrolled_solver import fixed_newton_iterations, unrolled_line_search
+
+    monkeypatch.delattr(solver, "_while_loop_scan")
+    with pytest.raises(RuntimeError, match="_while_loop_scan"):
+        with unrolled_line_search():
+            pass
+    with unrolled_line_search(enabled=False):  # off: nothing is patched, nothing is required
+        pass
+    monkeypatch.delattr(solver, "jax")
+    with pytest.raises(RuntimeError, match="'jax'"):
+        with fixed_newton_iterations(4):
+            pass

@@ -53,6 +53,14 @@ def _while_loop_fixed(cond_fun: Callable[[Any], jax.Array], body_fun: Callable[[
     return jax.lax.scan(step, init_val, None, length=n)[0]
 
 
+def _require_solver_attr(name: str) -> None:
+    """Raise a clear error if this mujoco-mjx's solver lacks what the patches replace."""
+    if not hasattr(_mjx_solver, name):
+        raise RuntimeError(f"mujoco.mjx._src.solver has no {name!r} in this mujoco-mjx version; "
+                           "unroll_line_search / fixed_newton_iterations patch it (written against "
+                           "mujoco-mjx 3.17): turn the option off or pin mujoco-mjx")
+
+
 class _LaxFixedWhile:
     """`jax.lax` whose `while_loop` is `_while_loop_fixed` with `n` steps."""
 
@@ -84,6 +92,7 @@ def fixed_newton_iterations(n: int | None) -> Iterator[None]:
         return
     if int(n) < 1:
         raise ValueError(f"fixed_newton_iterations must be >= 1, got {n}")
+    _require_solver_attr("jax")
     original = _mjx_solver.jax
     _mjx_solver.jax = _JaxFixedWhile(int(n))
     try:
@@ -98,6 +107,7 @@ def unrolled_line_search(enabled: bool = True) -> Iterator[None]:
     if not enabled:
         yield
         return
+    _require_solver_attr("_while_loop_scan")
     original = _mjx_solver._while_loop_scan
     _mjx_solver._while_loop_scan = _while_loop_scan_unrolled
     try:
