@@ -4,8 +4,10 @@
 # committed NLL ensemble at DELTA (default 'select': chosen by return on validation seeds), DD, Static,
 # EA at the calibrated threshold, EA-MSE if ENSEMBLES trained ens_hopper_mse; evaluate.json is rewritten after every method, so
 # a cut run keeps what it measured), then, with what is left, the Figure 4 sweep; inside DEADLINE s.
-# DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap);
-# ENSEMBLE: the ensemble export; BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s),
+# DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap); a new checkout
+# has none: make it on the CPU first (212 s, docs/datasets.md) with `python experiments/make_datasets.py
+# --env hopper --dataset medium-expert --steps 30000 --out .data/hopper-medium-expert.hdf5` and carry it;
+# ENSEMBLE: the ensemble export (default: the committed NLL ensemble); BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s),
 # GRAD_ACCUM (default 2, the reference's); EVAL_SECONDS=0 trains only (no evaluation or sweep here).
 # ENSEMBLES: "env:head:hdf5 ..." trained one after another (ENS_SECONDS each) in a background job
 # beside the diffuser, on the same GPU (memory split by XLA_PYTHON_CLIENT_MEM_FRACTION); each is
@@ -16,7 +18,9 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 START=$(date +%s); DEADLINE=${DEADLINE:-555}
 left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
 DATA=${DATA:-../.data/hopper-medium-expert.hdf5}
-ENSEMBLE=${ENSEMBLE:-../.data/ensemble_nll.msgpack}
+[ -f "$DATA" ] || { echo "no dataset at $DATA (see the header)"; exit 1; }
+ENSEMBLE=${ENSEMBLE:-jaxplan/assets/models/hopper-medium-expert/ensemble_nll.msgpack}
+[ -f "$ENSEMBLE" ] || { echo "no ensemble at $ENSEMBLE"; exit 1; }
 EVAL_SECONDS=${EVAL_SECONDS:-300}
 DD_SECONDS=${DD_SECONDS:-$(( $(left) - EVAL_SECONDS - 40 ))}
 echo "dd gets ${DD_SECONDS} s of training (batch ${BATCH:-32})"
