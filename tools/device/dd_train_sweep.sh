@@ -5,8 +5,8 @@
 # EA at the calibrated threshold, EA-MSE if ENSEMBLES trained ens_hopper_mse; evaluate.json is rewritten after every method, so
 # a cut run keeps what it measured), then, with what is left, the Figure 4 sweep; inside DEADLINE s.
 # DATA: the hdf5 (default ../.data/hopper-medium-expert.hdf5, i.e. carried beside .snap); a new checkout
-# has none: make it on the CPU first (212 s, docs/datasets.md) with `python experiments/make_datasets.py
-# --env hopper --dataset medium-expert --steps 30000 --out .data/hopper-medium-expert.hdf5`, carry it
+# has none: `bash tools/device/prepare.sh` makes it on the CPU (or run `python experiments/make_datasets.py
+# --env hopper --dataset medium-expert --steps 30000 --out .data/hopper-medium-expert.hdf5`), carry it
 # and pass DATA=.data/hopper-medium-expert.hdf5;
 # ENSEMBLE: the ensemble export (default: the committed NLL ensemble); BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s),
 # GRAD_ACCUM (default 2, the reference's); EVAL_SECONDS=0 trains only (no evaluation or sweep here).
