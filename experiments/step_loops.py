@@ -8,6 +8,7 @@ the env options remove that read-back. Usage: python experiments/step_loops.py [
 from __future__ import annotations
 
 import argparse
+import json
 import re
 
 import jax
@@ -35,13 +36,21 @@ def main() -> None:
     """Print one row per variant: loops in the compiled step and their known trip counts."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", nargs="*", default=["hopper", "walker2d"], choices=envs.names())
+    ap.add_argument("--out", default=None, help="also write the rows to this JSON file")
     args = ap.parse_args()
-    print(f"| env | variant | while loops | data-dependent | known trip counts | backend |\n|---|---|---|---|---|---|")
+    device = jax.devices()[0].device_kind
+    print(f"| env | variant | while loops | data-dependent | known trip counts | device |\n|---|---|---|---|---|---|")
+    rows = []
     for name in args.env:
         for label, kw in VARIANTS:
             counts = step_loops(envs.make(name, **kw))
             known = [c for c in counts if c is not None]
-            print(f"| {name} | {label} | {len(counts)} | {len(counts) - len(known)} | {known} | {jax.default_backend()} |", flush=True)
+            rows.append({"env": name, "variant": label, "options": kw, "trip_counts": counts, "device": device,
+                         "backend": jax.default_backend(), "jax": jax.__version__})
+            print(f"| {name} | {label} | {len(counts)} | {len(counts) - len(known)} | {known} | {device} |", flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(rows, f, indent=1)
 
 
 if __name__ == "__main__":
