@@ -175,11 +175,19 @@ def main(argv=None) -> int:
     known = ("ea_episode", "dd_episode", "batched", "dt")
     if set(parts) - set(known):
         ap.error(f"unknown --parts {sorted(set(parts) - set(known))}; valid: {list(known)}")
+    positive = {"--batch": args.batch, "--batched-steps": args.batched_steps or [1], "--episode-steps": [args.episode_steps],
+                "--table-steps": [args.table_steps], "--chunk": [args.chunk], "--dim": [args.dim], "--K": [args.K],
+                "--horizon": [args.horizon], "--dd-episode-steps": [args.dd_episode_steps or 1]}
+    for flag, values in positive.items():
+        if any(v < 1 for v in values):
+            ap.error(f"{flag} must be >= 1, got {values}")
     if any(n % args.chunk for n in (args.episode_steps, args.table_steps, args.dd_episode_steps or args.chunk)):
         ap.error("--episode-steps, --dd-episode-steps and --table-steps must be multiples of --chunk")
     batched_steps = args.batched_steps or [20] * len(args.batch)
     if len(batched_steps) != len(args.batch):
         ap.error("--batched-steps needs one value per --batch")
+    if args.fixed_newton < 0:
+        ap.error(f"--fixed-newton must be >= 0 (0: MJX's while_loop), got {args.fixed_newton}")
     os.makedirs(args.out, exist_ok=True)
 
     terminate = bool(args.diffuser) and not args.no_termination

@@ -79,3 +79,21 @@ def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
     assert provenance.git_commit() == "unknown"
     monkeypatch.setenv("JAXPLAN_GIT_COMMIT", "abc123")  # a snapshot run away from its checkout
     assert provenance.run_meta()["commit"] == "abc123"
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--batch", "0"], "--batch must be >= 1"),
+    (["--chunk", "0"], "--chunk must be >= 1"),
+    (["--batch", "5", "--batched-steps", "0"], "--batched-steps must be >= 1"),
+    (["--fixed-newton", "-1"], "--fixed-newton must be >= 0"),
+    (["--parts", "batched,nope"], "unknown --parts"),
+])
+def test_timing_rejects_bad_flags_before_building_anything(argv, match, capsys, tmp_path):
+    import pathlib
+    import sys
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+    import timing
+    with pytest.raises(SystemExit):
+        timing.main(argv + ["--out", str(tmp_path / "t")])
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "t").exists()  # nothing was written

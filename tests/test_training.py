@@ -243,6 +243,8 @@ def test_checkpoint_of_another_config_is_an_error(dd_run, dataset):
         train_ensemble(TINY_ENS, dataset, workdir, progress=False)
     with pytest.raises(CheckpointMismatchError, match="not a 'ensemble'"):
         load_ensemble(workdir)
+    with pytest.raises(FileNotFoundError, match="no such file or directory"):  # a mistyped path, not "no checkpoints"
+        load_diffuser(str(workdir) + ".msgpack")
     # Loop-only fields may change: asking for no more steps than done is a no-op resume.
     assert int(train_diffuser(TINY_DD.replace(steps_per_call=2), dataset, workdir, progress=False).step) == 8
 

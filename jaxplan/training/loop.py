@@ -196,6 +196,9 @@ def load_model(
         meta, params, normalizer = read_export(path)
         _expect_kind(meta, kind, path)
         return from_dict(meta["config"]), params, normalizer
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no such file or directory (a {kind} is loaded from an exported file "
+                                "or from a training workdir)")
     ckpt = Checkpointer(path, max_to_keep=None, create=False)
     try:
         meta = ckpt.read_meta(step)
