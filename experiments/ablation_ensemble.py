@@ -43,7 +43,7 @@ def main() -> None:
     ap.add_argument("--out", default="out/ablation_ensemble")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    models = load_models(args.diffuser, args.ensemble)
+    models = load_models(args.diffuser, args.ensemble, args.env)
     env = envs.make(args.env)
     rows = []
     for m in args.members:

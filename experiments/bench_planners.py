@@ -73,6 +73,13 @@ def main() -> None:
     ap.add_argument("--delta", type=float, default=None, help="skip calibration and use this threshold")
     ap.add_argument("--out", default="out/bench_planners")
     args = ap.parse_args()
+    sizes = {"--batch": args.batch, "--dim": [args.dim], "--horizon": [args.horizon], "--K": [args.K],
+             "--dd-steps": args.dd_steps, "--ea-steps": args.ea_steps}
+    for flag, values in sizes.items():
+        if any(v < 1 for v in values):
+            ap.error(f"{flag} must be >= 1, got {values}")
+    if min(len(args.dd_steps), len(args.ea_steps)) < len(args.batch):
+        ap.error(f"--dd-steps and --ea-steps need a value for each of the {len(args.batch)} --batch sizes")
     os.makedirs(args.out, exist_ok=True)
     # Untrained networks make the robot fall: keep episodes running so every step is timed.
     env = envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)

@@ -123,6 +123,12 @@ def main() -> None:
     p.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=DTYPES)
     p.add_argument("--sample-batches", type=int, nargs="+", default=[1, 100], help="plan-sampling batch sizes")
     args = p.parse_args()
+    sizes = {"--batches": args.batches, "--sample-batches": args.sample_batches,
+             **{f: [v] for f, v in (("--dim", args.dim), ("--steps-per-call", args.steps_per_call), ("--calls", args.calls))
+                if v is not None}}
+    for flag, values in sizes.items():
+        if any(v < 1 for v in values):
+            p.error(f"{flag} must be >= 1, got {values}")
     parts = set(args.parts.split(","))
     if parts - {"diffusion", "ensemble", "sampling"}:
         p.error(f"unknown --parts {sorted(parts - {'diffusion', 'ensemble', 'sampling'})}")

@@ -178,7 +178,7 @@ def main() -> None:
         if path is None:
             say(f"skipping {m}: no ensemble given")
             continue
-        models = load_models(args.diffuser, path)
+        models = load_models(args.diffuser, path, args.env)
         method = "ensemble_action" if m.startswith("ea") else m
         delta_arg = {"ea_mse": args.delta_mse, "ea_nll": args.delta_nll, "ea_calibrated": "auto"}.get(m, "0")
         calibration = None

@@ -118,7 +118,7 @@ def main() -> None:
     if not (args.diffuser and args.ensemble):
         ap.error("--diffuser and --ensemble are needed (unless --plot-from)")
     initialize_from_args(args)  # several hosts: before anything touches a device
-    rows = sweep(args.env, load_models(args.diffuser, args.ensemble), args.deltas, args.seeds, args.episodes, args.steps)
+    rows = sweep(args.env, load_models(args.diffuser, args.ensemble, args.env), args.deltas, args.seeds, args.episodes, args.steps)
     if not is_main_process():
         return
     os.makedirs(args.out, exist_ok=True)

@@ -56,7 +56,7 @@ def build_planner_parts(args, env):
     if args.diffuser:
         from jaxplan.planners.build import load_models
 
-        models = load_models(args.diffuser, args.ensemble)
+        models = load_models(args.diffuser, args.ensemble, args.env)
         dcfg = models.diffuser_config
         ucfg, ecfg, params = dcfg.unet_config, models.ensemble_config.ensemble_config, models.params
         steps_k, weights = dcfg.diffusion_steps, "trained"

@@ -208,3 +208,16 @@ def test_select_by_rollout_uses_dd_on_validation_seeds_as_the_reference(parts):
     assert big == 1e6
     with pytest.raises(ValueError, match=">= 0"):
         select_by_rollout(env, policy, params, np.array([-1.0]), lambda r: r)
+
+
+def test_load_models_checks_the_env_it_is_asked_for():
+    """The committed hopper models load for hopper; asking for walker2d is a ValueError naming both."""
+    import os
+
+    from jaxplan.planners.build import load_models
+
+    root = os.path.join(os.path.dirname(envs.__file__), "..", "assets", "models", "hopper-medium-expert")
+    dd, ens = os.path.join(root, "diffuser_dim32.msgpack"), os.path.join(root, "ensemble_nll.msgpack")
+    assert load_models(dd, ens, "hopper").diffuser_config.env == "hopper"
+    with pytest.raises(ValueError, match="for 'hopper', not 'walker2d'"):
+        load_models(dd, ens, "walker2d")

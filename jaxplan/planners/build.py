@@ -22,14 +22,16 @@ class LoadedModels:
     params: PlannerParams
 
 
-def load_models(diffuser_path: str, ensemble_path: str) -> LoadedModels:
-    """Read a diffuser and an ensemble (workdirs or exported files) and check they agree."""
+def load_models(diffuser_path: str, ensemble_path: str, env: str | None = None) -> LoadedModels:
+    """Read a diffuser and an ensemble (workdirs or exported files), check they agree (and fit `env`)."""
     from jaxplan.training import load_diffuser, load_ensemble  # training pulls in orbax
 
     dcfg, dparams, dnorm = load_diffuser(diffuser_path)
     ecfg, eparams, enorm = load_ensemble(ensemble_path)
     if dcfg.env != ecfg.env:
         raise ValueError(f"diffuser {diffuser_path} is for {dcfg.env!r} but ensemble {ensemble_path} is for {ecfg.env!r}")
+    if env is not None and dcfg.env != env:
+        raise ValueError(f"the models are for {dcfg.env!r}, not {env!r}: pass --env {dcfg.env} or models trained on {env}")
     return LoadedModels(dcfg, ecfg, PlannerParams(dparams, eparams, dnorm, enorm))
 
 
