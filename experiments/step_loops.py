@@ -39,7 +39,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="also write the rows to this JSON file")
     args = ap.parse_args()
     device = jax.devices()[0].device_kind
-    print(f"| env | variant | while loops | data-dependent | known trip counts | device |\n|---|---|---|---|---|---|")
+    print("| env | variant | while loops | data-dependent | known trip counts | device |\n|---|---|---|---|---|---|")
     rows = []
     for name in args.env:
         for label, kw in VARIANTS:

@@ -175,9 +175,9 @@ def main(argv=None) -> int:
     known = ("ea_episode", "dd_episode", "batched", "dt")
     if set(parts) - set(known):
         ap.error(f"unknown --parts {sorted(set(parts) - set(known))}; valid: {list(known)}")
-    positive = {"--batch": args.batch, "--batched-steps": args.batched_steps or [1], "--episode-steps": [args.episode_steps],
+    positive = {"--batch": args.batch, "--batched-steps": args.batched_steps or [], "--episode-steps": [args.episode_steps],
                 "--table-steps": [args.table_steps], "--chunk": [args.chunk], "--dim": [args.dim], "--K": [args.K],
-                "--horizon": [args.horizon], "--dd-episode-steps": [args.dd_episode_steps or 1]}
+                "--horizon": [args.horizon], "--dd-episode-steps": [] if args.dd_episode_steps is None else [args.dd_episode_steps]}
     for flag, values in positive.items():
         if any(v < 1 for v in values):
             ap.error(f"{flag} must be >= 1, got {values}")

@@ -57,7 +57,7 @@ def _require_solver_attr(name: str) -> None:
     """Raise a clear error if this mujoco-mjx's solver lacks what the patches replace."""
     if not hasattr(_mjx_solver, name):
         raise RuntimeError(f"mujoco.mjx._src.solver has no {name!r} in this mujoco-mjx version; "
-                           "unroll_line_search / fixed_newton_iterations patch it (written against "
+                           "unroll_line_search / fixed_newton_iterations patch it (tested with "
                            "mujoco-mjx 3.17): turn the option off or pin mujoco-mjx")
 
 
