@@ -1,16 +1,32 @@
 #!/bin/bash
 # On the CPU machine, once per new checkout, before the first device call: install the project
 # (so pip resolves the dependency versions), fetch wheels of exactly those versions into .whl/
-# (../shared/device/fetch-wheels.sh), check they import together, and make the hopper
+# (../shared/device/fetch-wheels.sh), check they match the install and that it imports, and make the hopper
 # medium-expert dataset that dd_train_sweep.sh carries (.data/, git-ignored; the whole script took 90 s on the 2-core CPU in session 10, wheels already fetched).
 # Usage: bash tools/device/prepare.sh [--no-data]
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
-pip install -q -e ".[test]" 2>&1 | grep -v '^WARNING' || true
+pip install -q -e ".[test]"
 [ -d .whl ] || ../shared/device/fetch-wheels.sh > /dev/null
-python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/whl_check .whl/*.whl 2>&1 | grep -v '^WARNING' || true
-PYTHONPATH=/tmp/whl_check python3 -c "import mujoco, mujoco.mjx, brax, gymnasium; print('wheels import:', mujoco.__version__)" 2>&1 | grep -v warp
-rm -rf /tmp/whl_check
+# The wheels are for the GPU image's platform and need not install here, so check instead that
+# each is the version installed here, and that the installed set imports.
+python3 - <<'PY'
+import glob, importlib.metadata as md, os
+wheels = glob.glob(".whl/*.whl")
+bad = []
+for w in wheels:
+    name, version = os.path.basename(w).split("-")[:2]
+    try:
+        have = md.version(name)
+    except md.PackageNotFoundError:
+        have = None
+    if have != version:
+        bad.append(f"{name} {version} (installed here: {have})")
+if bad:
+    raise SystemExit("wheels in .whl/ differ from this machine's install: " + ", ".join(bad) + "; rm -rf .whl and rerun")
+print(f"{len(wheels)} wheels match the versions installed here")
+PY
+python3 -c "import mujoco, mujoco.mjx, brax, gymnasium; print('mujoco', mujoco.__version__, 'imports')" 2>&1 | grep -v warp
 grep -qx '/.data/' .git/info/exclude 2>/dev/null || echo '/.data/' >> .git/info/exclude
 if [ "${1:-}" != "--no-data" ] && [ ! -f .data/hopper-medium-expert.hdf5 ]; then
   mkdir -p .data
