@@ -7,7 +7,7 @@
   (DD's and EA's read off their Figure 3 episodes).
 - Figure 3: env steps against wall-clock for one 1000-step episode of DD and EA, run in pieces
   of --chunk steps (the time of each piece is measured; chaining pieces gives the same episode as
-  one call). EA's episode is also timed as one call. Compile time is measured apart.
+  one call). EA's episode is also timed as one call (--episode-timing whole: only that, for both). Compile time is measured apart.
 - Batched: seconds per env step of DD and EA at each --batch (compute follows the replanning:
   EA runs the denoiser only for the episodes that need a plan).
 Untrained networks make the robot fall, so episodes keep running past unhealthy states
@@ -159,6 +159,9 @@ def main(argv=None) -> int:
     ap.add_argument("--episode-steps", type=int, default=1000)
     ap.add_argument("--dd-episode-steps", type=int, default=None, help="DD's episode length (default --episode-steps)")
     ap.add_argument("--chunk", type=int, default=20, help="steps per timed piece (Figure 3)")
+    ap.add_argument("--episode-timing", default="both", choices=("both", "pieces", "whole"),
+                    help="episodes run in --chunk pieces (Figure 3, Table II), as one call, or both (one call for EA only); "
+                         "each way is one more compile")
     ap.add_argument("--batch", type=int, nargs="*", default=[50, 1000])
     ap.add_argument("--batched-steps", type=int, nargs="*", default=None, help="steps timed per --batch (default 20)")
     ap.add_argument("--parts", default="ea_episode,dd_episode,batched,dt",
@@ -228,20 +231,22 @@ def main(argv=None) -> int:
         print(json.dumps(out["table2"][-1]), flush=True)
 
     def episode(name: str, pol, steps: int) -> None:
-        comp, curve, carry = run_in_pieces(env, pol, params, steps, args.chunk, args.seed)
-        curves[name] = curve
-        ps = carry.policy_state
-        row = {"env": args.env, "method": name, "steps": steps, "seconds": curve[-1][1], "compile_seconds": comp,
-               "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "timed_as": f"pieces of {args.chunk} steps",
-               "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": int(carry.lengths[0])}
-        out["episode"].append(row)
-        t100 = dict(curve).get(args.table_steps)
-        if t100 is not None:  # Table II: the first table_steps steps of this episode
-            out["table2"].append({"env": args.env, "method": name, "steps": args.table_steps, "seconds": t100,
-                                  "compile_seconds": comp, "weights": weights, "device": dev, "saved_nfe": row["saved_nfe"]})
-        print(json.dumps(row), flush=True)
-        save()
-        if name == "ensemble_action":
+        row = {"env": args.env, "method": name, "steps": steps, "unet_params": n_params, "device": dev}
+        if args.episode_timing in ("pieces", "both"):
+            comp, curve, carry = run_in_pieces(env, pol, params, steps, args.chunk, args.seed)
+            curves[name] = curve
+            ps = carry.policy_state
+            row = dict(row, seconds=curve[-1][1], compile_seconds=comp, replans=int(ps.replans[0]),
+                       timed_as=f"pieces of {args.chunk} steps", saved_nfe=float(saved_nfe(ps)[0]),
+                       episode_length=int(carry.lengths[0]))
+            out["episode"].append(row)
+            t100 = dict(curve).get(args.table_steps)
+            if t100 is not None:  # Table II: the first table_steps steps of this episode
+                out["table2"].append({"env": args.env, "method": name, "steps": args.table_steps, "seconds": t100,
+                                      "compile_seconds": comp, "weights": weights, "device": dev, "saved_nfe": row["saved_nfe"]})
+            print(json.dumps(row), flush=True)
+            save()
+        if args.episode_timing == "whole" or (args.episode_timing == "both" and name == "ensemble_action"):
             comp, sec, res = run_whole(env, pol, params, 1, steps, args.seed)
             row = dict(row, seconds=sec, compile_seconds=comp, replans=int(res.policy_state.replans[0]), timed_as="one call",
                        saved_nfe=float(saved_nfe(res.policy_state)[0]), episode_length=int(res.lengths[0]))
