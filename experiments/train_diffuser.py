@@ -2,6 +2,7 @@
 
 GPU (paper-size U-Net):   python experiments/train_diffuser.py --dataset hopper-medium-expert-v2.hdf5 --env hopper --workdir runs/dd
 CPU smoke:                python experiments/train_diffuser.py --dataset FILE --workdir /tmp/dd --tiny --steps 20
+Longer run of an export:  ... --workdir runs/dd2 --dim 32 --init-from jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack
 All local devices split each batch (--num-devices N: the first N); several hosts: add
 --coordinator-address HOST:PORT --num-processes N --process-id I on each (README, "Several devices").
 """
@@ -24,7 +25,7 @@ OVERRIDES = [
 
 def main(argv: list[str] | None = None) -> None:
     """Parse, load, train, optionally export."""
-    args = training_parser(__doc__, TINY, OVERRIDES, data_parallel=True).parse_args(argv)
+    args = training_parser(__doc__, TINY, OVERRIDES, data_parallel=True, warm_start=True).parse_args(argv)
     initialize_from_args(args)  # several hosts: before anything touches a device
     config = config_from_args(DiffuserTrainConfig, args, TINY)
     run_training(config, args, train_diffuser, export_diffuser, "transitions")

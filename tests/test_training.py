@@ -27,6 +27,7 @@ from jaxplan.training import (
     train_ensemble,
 )
 from jaxplan.nets import ensemble_loss
+from jaxplan.training.loop import read_meta
 
 OBS, ACT = 11, 3  # hopper
 
@@ -247,6 +248,35 @@ def test_checkpoint_of_another_config_is_an_error(dd_run, dataset):
         load_diffuser(str(workdir) + ".msgpack")
     # Loop-only fields may change: asking for no more steps than done is a no-op resume.
     assert int(train_diffuser(TINY_DD.replace(steps_per_call=2), dataset, workdir, progress=False).step) == 8
+
+
+def test_warm_start_from_an_export(dd_run, dataset, tmp_path):
+    workdir, state = dd_run
+    path = str(tmp_path / "dd.msgpack")
+    export_diffuser(workdir, path)
+    _, exported, normalizer = load_diffuser(path)
+    # A tiny learning rate: 4 Adam steps move each weight by ~4e-9, so the run must start at the export.
+    warm_dir = str(tmp_path / "warm")
+    warm = train_diffuser(TINY_DD.replace(steps=4, learning_rate=1e-9, batch_size=4), dataset, warm_dir,
+                          progress=False, init_from=path)
+    assert int(warm.step) == 4
+    gap = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(warm.params), jax.tree.leaves(exported)))
+    fresh_gap = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+                    zip(jax.tree.leaves(init_diffuser_state(TINY_DD).params), jax.tree.leaves(exported)))
+    assert gap < 1e-7 < 1e-3 < fresh_gap, (gap, fresh_gap)
+    _, _, warm_norm = load_diffuser(warm_dir)
+    assert leaves_equal(dataclasses.asdict(warm_norm), dataclasses.asdict(normalizer))  # the export's, not a refit
+    assert read_meta(warm_dir)["init_from"]["file"] == "dd.msgpack"
+    # Only optimiser and loop fields may differ; the network, data and kind must match.
+    with pytest.raises(ValueError, match="dim: export 8 vs config 16"):
+        train_diffuser(TINY_DD.replace(dim=16), dataset, str(tmp_path / "b"), progress=False, init_from=path)
+    with pytest.raises(ValueError, match="horizon: export 8 vs config 16"):
+        train_diffuser(TINY_DD.replace(horizon=16), dataset, str(tmp_path / "c"), progress=False, init_from=path)
+    with pytest.raises(FileNotFoundError, match="no such exported file"):
+        train_diffuser(TINY_DD, dataset, str(tmp_path / "d"), progress=False, init_from=path + ".missing")
+    # A workdir with a checkpoint resumes; init_from is then ignored.
+    assert int(train_diffuser(TINY_DD.replace(steps=4, learning_rate=1e-9, batch_size=4), dataset, warm_dir,
+                              progress=False, init_from=path + ".missing").step) == 4
 
 
 # ---------------------------------------------------------------- ensemble

@@ -10,12 +10,14 @@ from jaxplan.distributed import add_distributed_flags, is_main_process
 
 
 def training_parser(
-    doc: str, tiny: dict[str, Any], overrides: Sequence[tuple[str, Callable]], data_parallel: bool = False
+    doc: str, tiny: dict[str, Any], overrides: Sequence[tuple[str, Callable]], data_parallel: bool = False,
+    warm_start: bool = False,
 ) -> argparse.ArgumentParser:
     """Flags every training script takes, plus `--NAME TYPE` overrides of config fields.
 
     `data_parallel` adds `--num-devices` and the multi-host flags (`jaxplan.distributed`), for
-    trainers that take a `devices` argument.
+    trainers that take a `devices` argument; `warm_start` adds `--init-from`, for trainers that
+    take an `init_from` argument.
     """
     p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="D4RL-format .hdf5 file")
@@ -26,6 +28,9 @@ def training_parser(
     p.add_argument("--no-progress", action="store_true")
     for name, typ in overrides:
         p.add_argument(f"--{name}", type=typ)
+    if warm_start:
+        p.add_argument("--init-from", help="exported model to warm-start a fresh --workdir from (its weights and "
+                       "normalizer; new optimiser; only optimiser/loop flags may differ from its config)")
     if data_parallel:
         p.add_argument("--num-devices", type=int, help="split batches over the first N devices (default: all)")
         add_distributed_flags(p)
@@ -62,6 +67,8 @@ def run_training(config: Any, args: argparse.Namespace, train_fn: Callable, expo
     say(json.dumps({"config": config_to_dict(config), size_key: len(dataset)}))
     devices = devices_from_args(args)
     kw = {} if devices is None else {"devices": devices}
+    if getattr(args, "init_from", None):
+        kw["init_from"] = args.init_from
     state = train_fn(config, dataset, args.workdir, progress=not args.no_progress, **kw)
     say(json.dumps({"workdir": args.workdir, "step": int(state.step)}))
     if args.export:

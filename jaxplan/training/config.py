@@ -41,6 +41,10 @@ NORMALIZERS = ("cdf", "gaussian", "minmax")
 PAD_VALUES = ("zero", "normalized_zero")
 # Fields that only schedule the loop: a run may resume with different values of these.
 LOOP_FIELDS = ("steps", "steps_per_call", "checkpoint_every", "max_to_keep", "max_seconds")
+# Fields of the optimisation only: a warm start (``init_from``) may change these and LOOP_FIELDS;
+# every other field (network, data windows, normalizer, env) must be the exported model's.
+OPTIMISER_FIELDS = ("learning_rate", "batch_size", "grad_accum", "ema_decay", "ema_every", "ema_start", "seed",
+                    "compute_dtype", "matmul_precision", "condition_dropout")
 
 
 def env_sizes(env: str) -> tuple[int, int]:

@@ -130,6 +130,7 @@ def train_diffuser(
     workdir: str,
     progress: bool = True,
     devices: Optional[Sequence[Any]] = None,
+    init_from: Optional[str] = None,
 ) -> TrainState:
     """Trains (or resumes) a Decision Diffuser.
 
@@ -145,6 +146,9 @@ def train_diffuser(
         default ``jax.devices()``. One device runs the single-device program; with n devices
         ``effective_batch`` must be a multiple of n, and results equal the one-device run's up
         to floating-point reduction order (resuming on as many devices stays bit-exact).
+      init_from: an ``export_diffuser`` file to start a fresh ``workdir`` from (its EMA params
+        and normalizer, a new optimiser, step 0); only optimiser and loop fields of ``config``
+        may differ from its own. Ignored when ``workdir`` holds a checkpoint (that run resumes).
 
     Returns:
       The final TrainState (also saved as the last checkpoint).
@@ -154,7 +158,7 @@ def train_diffuser(
     mesh = data_parallel_mesh(devices)
     return train_model(
         config, dataset, workdir, meta, init_diffuser_state, diffuser_window_data,
-        diffuser_chunk(config, mesh), progress, "diffuser", mesh,
+        diffuser_chunk(config, mesh), progress, "diffuser", mesh, init_from,
     )
 
 

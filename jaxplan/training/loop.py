@@ -9,6 +9,7 @@ import time
 from typing import Any, Callable, Optional, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 from tqdm.auto import tqdm
@@ -33,6 +34,7 @@ __all__ = [
     "train_model",
     "load_model",
     "read_meta",
+    "warm_start_params",
 ]
 
 LOG_FILE = "log.jsonl"
@@ -151,21 +153,29 @@ def train_model(
     progress: bool,
     desc: str,
     mesh: Optional[Mesh] = None,
+    init_from: Optional[str] = None,
 ) -> TrainState:
-    """Fresh start or resume in ``workdir``, then ``run_loop``; the recipe both trainers share.
+    """Fresh start, warm start or resume in ``workdir``, then ``run_loop``; the recipe the trainers share.
 
     On resume the checkpoint's meta must match ``meta`` (CheckpointMismatchError otherwise), and
     the saved normalizer, not a refit, builds the data, so the run continues bit for bit.
-    With a ``mesh`` (``chunk`` built for it) state and data are replicated on its devices;
-    without, they live on the default device.
+    ``init_from`` (an exported file; ignored when ``workdir`` already holds a checkpoint) starts
+    step 0 from that model's EMA params and normalizer with a fresh optimiser: a longer run of a
+    committed model. Only optimiser and loop fields may differ from its config
+    (``warm_start_params``). With a ``mesh`` (``chunk`` built for it) state and data are
+    replicated on its devices; without, they live on the default device.
     """
     os.makedirs(workdir, exist_ok=True)
     ckpt = Checkpointer(workdir, config.max_to_keep)
     try:
         resume = ckpt.latest_step()
+        warm = None
         if resume is not None:
             check_compatible(ckpt.read_meta(resume), meta, ckpt.directory)
             normalizer = ckpt.restore_normalizer(resume)
+        elif init_from is not None:
+            warm, normalizer = warm_start_params(init_from, meta, jax.eval_shape(functools.partial(init_fn, config)).params)
+            meta["init_from"] = {"file": os.path.basename(init_from), "sha256": _sha256(init_from)}
         else:
             normalizer = fit_normalizer(config.normalizer, dataset.observations)
         data = make_data(config, dataset, normalizer)
@@ -174,6 +184,8 @@ def train_model(
             state = ckpt.restore_state(jax.eval_shape(functools.partial(init_fn, config)), resume, sharding)
         else:
             state = init_fn(config)
+            if warm is not None:
+                state = state.replace(params=warm, ema_params=jax.tree.map(jnp.copy, warm))
         # Committed like restored arrays, so fresh and resumed runs hit the same compiled chunk.
         if mesh is None:
             state = jax.device_put(state, jax.devices()[0])
@@ -182,6 +194,40 @@ def train_model(
         return run_loop(state, chunk, data, config, ckpt, normalizer, meta, progress, desc)
     finally:
         ckpt.close()
+
+
+def warm_start_params(path: str, meta: dict[str, Any], params_shape: Any) -> tuple[Any, Normalizer]:
+    """(params, normalizer) of the exported model at ``path``, checked against the run ``meta`` describes.
+
+    ValueError if it is another kind of model, if a field other than the optimiser's and the
+    loop's differs (each named), or if its parameter tree or shapes are not ``params_shape``'s.
+    """
+    from jaxplan.training.config import LOOP_FIELDS, OPTIMISER_FIELDS
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such exported file to warm-start from")
+    saved, params, normalizer = read_export(path)
+    if saved.get("kind") != meta["kind"]:
+        raise ValueError(f"{path} holds a {saved.get('kind')!r} model; this run trains a {meta['kind']!r} one")
+    free = set(LOOP_FIELDS) | set(OPTIMISER_FIELDS)
+    a, b = saved.get("config", {}), meta["config"]
+    diff = sorted(k for k in set(a) | set(b) if k not in free and a.get(k) != b.get(k))
+    if diff:
+        detail = ", ".join(f"{k}: export {a.get(k)!r} vs config {b.get(k)!r}" for k in diff)
+        raise ValueError(f"{path}: cannot warm-start from a model of another configuration ({detail})")
+    want = jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), params_shape)
+    got = jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), params)
+    if want != got:
+        raise ValueError(f"{path}: its parameter shapes are not this configuration's network")
+    return params, normalizer
+
+
+def _sha256(path: str) -> str:
+    """Hex sha256 of a file."""
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def load_model(

@@ -10,6 +10,8 @@
 # and pass DATA=.data/hopper-medium-expert.hdf5;
 # ENSEMBLE: the ensemble export (default: the committed NLL ensemble); BATCH, DD_SECONDS (default: what is left minus EVAL_SECONDS and 40 s),
 # GRAD_ACCUM (default 2, the reference's); EVAL_SECONDS=0 trains only (no evaluation or sweep here).
+# INIT_FROM: the diffuser export the run starts from (default: the committed dim-32 one, so every call's
+# training adds to the last; INIT_FROM=none starts from scratch).
 # ENSEMBLES: "env:head:hdf5 ..." trained one after another (ENS_SECONDS each) in a background job
 # beside the diffuser, on the same GPU (memory split by XLA_PYTHON_CLIENT_MEM_FRACTION); each is
 # exported as $OUT/ens_<env>_<head>.msgpack. The sweep's files and all logs come back in logs.tgz.
@@ -24,7 +26,9 @@ ENSEMBLE=${ENSEMBLE:-jaxplan/assets/models/hopper-medium-expert/ensemble_nll.msg
 [ -f "$ENSEMBLE" ] || { echo "no ensemble at $ENSEMBLE"; exit 1; }
 EVAL_SECONDS=${EVAL_SECONDS:-300}
 DD_SECONDS=${DD_SECONDS:-$(( $(left) - EVAL_SECONDS - 40 ))}
-echo "dd gets ${DD_SECONDS} s of training (batch ${BATCH:-32})"
+INIT_FROM=${INIT_FROM:-jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack}
+INIT=(); [ "$INIT_FROM" != none ] && INIT=(--init-from "$INIT_FROM")
+echo "dd gets ${DD_SECONDS} s of training (batch ${BATCH:-32}, from ${INIT_FROM})"
 (
   for spec in ${ENSEMBLES:-}; do
     IFS=: read -r e h d <<< "$spec"; n=ens_${e}_${h}
@@ -35,7 +39,7 @@ echo "dd gets ${DD_SECONDS} s of training (batch ${BATCH:-32})"
 ) &
 ENS_PID=$!
 XLA_PYTHON_CLIENT_MEM_FRACTION=${DD_MEM_FRACTION:-0.5} timeout $((DD_SECONDS + 60)) python3 experiments/train_diffuser.py --dataset "$DATA" --env hopper --workdir /tmp/dd \
-  --dim 32 --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --max-seconds $DD_SECONDS --no-progress --export "$OUT/dd_hopper_me_dim32.msgpack" > /tmp/logs/train_dd.log 2>&1
+  --dim 32 --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --max-seconds $DD_SECONDS "${INIT[@]}" --no-progress --export "$OUT/dd_hopper_me_dim32.msgpack" > /tmp/logs/train_dd.log 2>&1
 echo "dd rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/train_dd.log | tail -3; tail -2 /tmp/dd/log.jsonl
 cp /tmp/dd/log.jsonl /tmp/logs/dd_log.jsonl 2>/dev/null
 wait $ENS_PID
