@@ -97,3 +97,24 @@ def test_timing_rejects_bad_flags_before_building_anything(argv, match, capsys, 
         timing.main(argv + ["--out", str(tmp_path / "t")])
     assert match in capsys.readouterr().err
     assert not (tmp_path / "t").exists()  # nothing was written
+
+
+def test_timing_times_one_ea_episode_as_one_call(tmp_path):
+    """`--episode-timing whole`: one compiled call per episode, rows in issue 5's episode_timing.json schema."""
+    import json
+    import pathlib
+    import sys
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+    import timing
+    out = tmp_path / "t"
+    assert timing.main(["--dim", "8", "--K", "3", "--horizon", "8", "--episode-steps", "20", "--chunk", "10",
+                        "--table-steps", "10", "--parts", "ea_episode", "--episode-timing", "whole",
+                        "--delta", "1e9", "--out", str(out)]) == 0
+    rows = json.loads((out / "episode_timing.json").read_text())
+    assert [r["timed_as"] for r in rows] == ["one call"]  # no Figure 3 pieces, so no second compile
+    row = rows[0]
+    assert {"env", "method", "steps", "seconds", "compile_seconds", "replans", "unet_params", "device"} <= set(row)
+    assert row["method"] == "ensemble_action" and row["steps"] == 20 and row["episode_length"] == 20
+    # delta so high that only a plan running out replans: the first plan, then one per horizon of 8 steps
+    assert row["replans"] == 3 and row["seconds"] > 0
+    assert json.loads((out / "table2.json").read_text()) == []
