@@ -7,6 +7,7 @@ import pathlib
 import pytest
 
 from jaxplan.training import load_diffuser, load_ensemble
+from jaxplan.training.dt import load_dt
 
 MODELS = pathlib.Path(__file__).resolve().parents[1] / "jaxplan" / "assets" / "models"
 ENTRIES = [(d, name) for d in sorted(MODELS.iterdir()) if (d / "manifest.json").exists()
@@ -29,4 +30,8 @@ def test_model_file_matches_manifest_and_env(folder, name):
         assert config.env == env and config.head == name.split("_")[1].split(".")[0]
     elif name.startswith("diffuser"):
         config, _, _ = load_diffuser(str(folder / name))
+        assert config.env == env
+    else:
+        assert name.startswith("dt")
+        config, _, _ = load_dt(str(folder / name))
         assert config.env == env
