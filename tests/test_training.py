@@ -250,7 +250,7 @@ def test_checkpoint_of_another_config_is_an_error(dd_run, dataset):
     assert int(train_diffuser(TINY_DD.replace(steps_per_call=2), dataset, workdir, progress=False).step) == 8
 
 
-def test_warm_start_from_an_export(dd_run, dataset, tmp_path):
+def test_warm_start_from_an_export(dd_run, ens_run, dataset, tmp_path):
     workdir, state = dd_run
     path = str(tmp_path / "dd.msgpack")
     export_diffuser(workdir, path)
@@ -272,6 +272,10 @@ def test_warm_start_from_an_export(dd_run, dataset, tmp_path):
         train_diffuser(TINY_DD.replace(dim=16), dataset, str(tmp_path / "b"), progress=False, init_from=path)
     with pytest.raises(ValueError, match="horizon: export 8 vs config 16"):
         train_diffuser(TINY_DD.replace(horizon=16), dataset, str(tmp_path / "c"), progress=False, init_from=path)
+    ens_path = str(tmp_path / "ens.msgpack")
+    export_ensemble(ens_run[0], ens_path)
+    with pytest.raises(ValueError, match="holds a 'ensemble' model; this run trains a 'diffuser' one"):
+        train_diffuser(TINY_DD, dataset, str(tmp_path / "e"), progress=False, init_from=ens_path)
     with pytest.raises(FileNotFoundError, match="no such exported file"):
         train_diffuser(TINY_DD, dataset, str(tmp_path / "d"), progress=False, init_from=path + ".missing")
     # A workdir with a checkpoint resumes; init_from is then ignored.

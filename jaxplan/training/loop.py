@@ -175,7 +175,7 @@ def train_model(
             normalizer = ckpt.restore_normalizer(resume)
         elif init_from is not None:
             warm, normalizer = warm_start_params(init_from, meta, jax.eval_shape(functools.partial(init_fn, config)).params)
-            meta["init_from"] = {"file": os.path.basename(init_from), "sha256": _sha256(init_from)}
+            meta = {**meta, "init_from": {"file": os.path.basename(init_from), "sha256": _sha256(init_from)}}
         else:
             normalizer = fit_normalizer(config.normalizer, dataset.observations)
         data = make_data(config, dataset, normalizer)
