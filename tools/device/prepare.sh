@@ -2,7 +2,8 @@
 # On the CPU machine, once per new checkout, before the first device call: install the project
 # (so pip resolves the dependency versions), fetch wheels of exactly those versions into .whl/
 # (../shared/device/fetch-wheels.sh), check they match the install and that it imports, and make the hopper
-# medium-expert dataset that dd_train_sweep.sh carries (.data/, git-ignored; the whole script took 90 s on the 2-core CPU in session 10, wheels already fetched).
+# and walker2d medium-expert datasets that dd_train_sweep.sh / train_models.sh carry (.data/, git-ignored; with the
+# wheels already fetched the hopper file took 90 s on the 2-core CPU in session 10, the walker2d one 155 s in session 11).
 # Usage: bash tools/device/prepare.sh [--no-data]
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -28,8 +29,10 @@ print(f"{len(wheels)} wheels match the versions installed here")
 PY
 python3 -c "import mujoco, mujoco.mjx, brax, gymnasium; print('mujoco', mujoco.__version__, 'imports')" 2>&1 | grep -v warp
 grep -qx '/.data/' .git/info/exclude 2>/dev/null || echo '/.data/' >> .git/info/exclude
-if [ "${1:-}" != "--no-data" ] && [ ! -f .data/hopper-medium-expert.hdf5 ]; then
-  mkdir -p .data
-  python3 experiments/make_datasets.py --env hopper --dataset medium-expert --steps 30000 --out .data/hopper-medium-expert.hdf5 2>&1 | grep -v warp | tail -2
-fi
+for env in hopper walker2d; do
+  if [ "${1:-}" != "--no-data" ] && [ ! -f .data/$env-medium-expert.hdf5 ]; then
+    mkdir -p .data
+    python3 experiments/make_datasets.py --env $env --dataset medium-expert --steps 30000 --out .data/$env-medium-expert.hdf5 2>&1 | grep -v warp | tail -2
+  fi
+done
 ls -la .whl .data 2>/dev/null | head -30; du -sh .whl .data 2>/dev/null
