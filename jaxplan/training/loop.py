@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import os
 import time
@@ -175,7 +176,7 @@ def train_model(
             normalizer = ckpt.restore_normalizer(resume)
         elif init_from is not None:
             warm, normalizer = warm_start_params(init_from, meta, jax.eval_shape(functools.partial(init_fn, config)).params)
-            meta = {**meta, "init_from": {"file": os.path.basename(init_from), "sha256": _sha256(init_from)}}
+            meta = {**meta, "init_from": {"file": os.path.basename(init_from), "sha256": _file_sha256(init_from)}}
         else:
             normalizer = fit_normalizer(config.normalizer, dataset.observations)
         data = make_data(config, dataset, normalizer)
@@ -222,12 +223,10 @@ def warm_start_params(path: str, meta: dict[str, Any], params_shape: Any) -> tup
     return params, normalizer
 
 
-def _sha256(path: str) -> str:
+def _file_sha256(path: str) -> str:
     """Hex sha256 of a file."""
-    import hashlib
-
     with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def load_model(

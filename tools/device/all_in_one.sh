@@ -9,13 +9,7 @@
 set -u
 export JAXPLAN_GIT_COMMIT=${JAXPLAN_GIT_COMMIT:-$(cat COMMIT 2>/dev/null)}  # tools/device/make_snapshot.sh wrote it
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
-START=$(date +%s); DEADLINE=${DEADLINE:-560}
-# Fail fast on a bad wheel set (session 10 lost a whole call's stages to mujoco 4.1.0 next to
-# mujoco-core 4.0.1): make .whl with fetch-wheels.sh *after* `pip install -e .` on the CPU machine, so it
-# fetches the versions pip resolved there.
-python3 -c "import mujoco, mujoco.mjx, brax, gymnasium" > /tmp/logs/preflight.log 2>&1 || { echo "preflight failed:"; grep -v warp /tmp/logs/preflight.log | tail -3; exit 1; }
-left() { local l=$(( DEADLINE - ($(date +%s) - START) )); [ "$l" -lt "$1" ] && echo "$l" || echo "$1"; }
-stage() { local t; t=$(left "$1"); shift; if [ "$t" -le 10 ]; then echo "skipped (no time): $*"; return 1; fi; timeout "$t" "$@"; }
+DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the wheel preflight
 
 # Session 7 timed ea_episode (9.70 s, H100) and the env at B = 1 / 8192: next call, the batched rows and DD's episode first.
 stage ${TIMING_SECONDS:-300} python3 experiments/timing.py --unroll-ls --delta 0.92061 --parts ${TIMING_PARTS:-batched,dd_episode,ea_episode} \

@@ -18,8 +18,7 @@
 set -u
 export JAXPLAN_GIT_COMMIT=${JAXPLAN_GIT_COMMIT:-$(cat COMMIT 2>/dev/null)}  # tools/device/make_snapshot.sh wrote it
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
-START=$(date +%s); DEADLINE=${DEADLINE:-555}
-left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
+DEADLINE=${DEADLINE:-555}; source tools/device/clock.sh  # left, stage, the wheel preflight
 DATA=${DATA:-../.data/hopper-medium-expert.hdf5}
 [ -f "$DATA" ] || { echo "no dataset at $DATA (see the header)"; exit 1; }
 ENSEMBLE=${ENSEMBLE:-jaxplan/assets/models/hopper-medium-expert/ensemble_nll.msgpack}

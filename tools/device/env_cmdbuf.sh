@@ -8,10 +8,7 @@
 # Each stage is cut to what is left of DEADLINE seconds; bench_env.py writes after every row.
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
-START=$(date +%s); DEADLINE=${DEADLINE:-400}
-python3 -c "import mujoco, mujoco.mjx, brax, gymnasium" > /tmp/logs/preflight.log 2>&1 || { echo "preflight failed:"; grep -v warp /tmp/logs/preflight.log | tail -3; exit 1; }
-left() { local l=$(( DEADLINE - ($(date +%s) - START) )); [ "$l" -lt "$1" ] && echo "$l" || echo "$1"; }
-stage() { local t; t=$(left "$1"); shift; if [ "$t" -le 10 ]; then echo "skipped (no time): $*"; return 1; fi; timeout "$t" "$@"; }
+DEADLINE=${DEADLINE:-400}; source tools/device/clock.sh  # left, stage, the wheel preflight
 N=${FIXED_NEWTON:-8}
 CMDBUF=${CMDBUF:---xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL}
 common="experiments/bench_env.py --no-gym --steps 100 --ls-iterations 8 --unroll-ls --out /tmp/envb"

@@ -10,14 +10,13 @@
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
-START=$(date +%s); DEADLINE=${DEADLINE:-450}
-left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
-python3 -c "import mujoco, mujoco.mjx, brax, gymnasium" > /tmp/logs/preflight.log 2>&1 || { echo "preflight failed:"; grep -v warp /tmp/logs/preflight.log | tail -3; exit 1; }
+DEADLINE=${DEADLINE:-450}; source tools/device/clock.sh  # left, stage, the wheel preflight
 DDS=${DDS:-hopper:.data/hopper-medium-expert.hdf5:jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack}
 n_dd=$(echo $DDS | wc -w); n_jobs=$(( n_dd + 1 ))
 FRAC=$(python3 -c "print(round(0.9 / $n_jobs, 2))")
 # Budget: what is left, minus a minute for the first compile, the last checkpoint and the export.
 TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - 70 ))}
+[ "$TRAIN_SECONDS" -ge 10 ] || { echo "DEADLINE leaves no training time ($TRAIN_SECONDS s)"; exit 1; }
 echo "$n_dd diffuser(s), ensembles: ${ENSEMBLES:-none}; ${TRAIN_SECONDS} s of training each, memory fraction $FRAC"
 pids=()
 for spec in $DDS; do
