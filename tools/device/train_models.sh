@@ -5,8 +5,9 @@
 #   ENSEMBLES="env:head:hdf5 ..."  inverse-dynamics ensembles, one after another in one more job, ENS_SECONDS each.
 # Datasets are carried in (make them on the CPU: `bash tools/device/prepare.sh`, or
 # `python experiments/make_datasets.py --env walker2d --dataset medium-expert --steps 30000 --out .data/walker2d-medium-expert.hdf5`).
-# $OUT gets dd_<env>.msgpack per diffuser, ens_<env>_<head>.msgpack per ensemble and logs.tgz (logs and
-# each run's log.jsonl): at most 8 files, so at most 7 models.
+# $OUT gets dd_<dataset>.msgpack per diffuser, ens_<dataset>_<head>.msgpack per ensemble (<dataset>: the
+# .hdf5 file's name without the suffix, e.g. hopper-medium) and logs.tgz (logs and each run's log.jsonl):
+# at most 8 files, so at most 7 models.
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
@@ -20,19 +21,19 @@ TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - 70 ))}
 echo "$n_dd diffuser(s), ensembles: ${ENSEMBLES:-none}; ${TRAIN_SECONDS} s of training each, memory fraction $FRAC"
 pids=()
 for spec in $DDS; do
-  IFS=: read -r e d init <<< "$spec"
+  IFS=: read -r e d init <<< "$spec"; n=$(basename "$d" .hdf5)
   [ -f "$d" ] || { echo "no dataset $d"; continue; }
   INIT=(); [ "$init" != none ] && INIT=(--init-from "$init")
   ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( TRAIN_SECONDS + 60 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
-      --workdir /tmp/dd_$e --dim ${DIM:-32} --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --max-seconds $TRAIN_SECONDS \
-      "${INIT[@]}" --no-progress --export "$OUT/dd_$e.msgpack" > /tmp/logs/dd_$e.log 2>&1
-    echo "dd_$e rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$e.log | tail -2; tail -1 /tmp/dd_$e/log.jsonl
-    cp /tmp/dd_$e/log.jsonl /tmp/logs/dd_${e}_log.jsonl 2>/dev/null ) &
+      --workdir /tmp/dd_$n --dim ${DIM:-32} --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --max-seconds $TRAIN_SECONDS \
+      "${INIT[@]}" --no-progress --export "$OUT/dd_$n.msgpack" > /tmp/logs/dd_$n.log 2>&1
+    echo "dd_$n rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
+    cp /tmp/dd_$n/log.jsonl /tmp/logs/dd_${n}_log.jsonl 2>/dev/null ) &
   pids+=($!)
 done
 (
   for spec in ${ENSEMBLES:-}; do
-    IFS=: read -r e h d <<< "$spec"; n=ens_${e}_${h}
+    IFS=: read -r e h d <<< "$spec"; n=ens_$(basename "$d" .hdf5)_${h}
     t=$(( ${ENS_SECONDS:-60} )); [ $(( $(left) - 40 )) -lt $t ] && t=$(( $(left) - 40 ))
     [ $t -lt 10 ] && { echo "$n skipped (no time)"; continue; }
     XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( t + 60 )) python3 experiments/train_ensemble.py --dataset "$d" --env "$e" \
