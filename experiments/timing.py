@@ -10,6 +10,10 @@
   one call). EA's episode is also timed as one call (--episode-timing whole: only that, for both). Compile time is measured apart.
 - Batched: seconds per env step of DD and EA at each --batch (compute follows the replanning:
   EA runs the denoiser only for the episodes that need a plan).
+- Host env (--parts ea_host,dd_host): the same B = 1 episodes with the physics on the host's
+  MuJoCo C (Gymnasium's Hopper-v4 / Walker2d-v4, the paper's setting) and one jitted policy call
+  per step on the device (`jaxplan.envs.host`); rows in episode_timing.json with
+  "env_backend": "mujoco-c (host)".
 Untrained networks make the robot fall, so episodes keep running past unhealthy states
 (`terminate_when_unhealthy=False`) and every step is timed; with checkpoints the real task's
 termination is kept unless --no-termination is given. Without --delta, EA's threshold is
@@ -38,7 +42,7 @@ from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
 from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
 from jaxplan.planners.dt import DTParams, RewardInObs, TARGET_RETURNS, make_dt_policy
-from jaxplan.provenance import command_line, device_name, git_commit
+from jaxplan.provenance import command_line, cpu_name, device_name, git_commit
 
 
 def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
@@ -165,7 +169,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, nargs="*", default=[50, 1000])
     ap.add_argument("--batched-steps", type=int, nargs="*", default=None, help="steps timed per --batch (default 20)")
     ap.add_argument("--parts", default="ea_episode,dd_episode,batched,dt",
-                    help="what to measure, in this order: comma list of ea_episode, dd_episode, batched, dt")
+                    help="what to measure, in this order: comma list of ea_episode, dd_episode, batched, dt, ea_host, dd_host")
     ap.add_argument("--no-termination", action="store_true")
     ap.add_argument("--unroll-ls", action="store_true", help="env with LocomotionConfig.unroll_line_search=True")
     ap.add_argument("--fixed-newton", type=int, default=0, help="env with LocomotionConfig.fixed_newton_iterations (0: MJX's while_loop)")
@@ -175,7 +179,7 @@ def main(argv=None) -> int:
     if bool(args.diffuser) != bool(args.ensemble):
         ap.error("--diffuser and --ensemble go together")
     parts = args.parts.split(",")
-    known = ("ea_episode", "dd_episode", "batched", "dt")
+    known = ("ea_episode", "dd_episode", "batched", "dt", "ea_host", "dd_host")
     if set(parts) - set(known):
         ap.error(f"unknown --parts {sorted(set(parts) - set(known))}; valid: {list(known)}")
     positive = {"--batch": args.batch, "--batched-steps": args.batched_steps or [], "--episode-steps": [args.episode_steps],
@@ -267,11 +271,28 @@ def main(argv=None) -> int:
                 print(json.dumps(row), flush=True)
                 save()
 
+    def host_episode(name: str, pol, steps: int) -> None:  # B = 1 with MuJoCo C on the host
+        from jaxplan.envs.host import make_gym_env, run_host_episode
+
+        r = run_host_episode(make_gym_env(args.env, terminate_when_unhealthy=terminate), pol, params, steps, args.seed)
+        ps = r.policy_state
+        row = {"env": args.env, "method": name, "steps": steps, "seconds": r.seconds, "compile_seconds": r.compile_seconds,
+               "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "env_backend": "mujoco-c (host)",
+               "host_cpu": cpu_name(), "timed_as": "host env, one jitted policy call per step",
+               "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length,
+               "median_step_seconds": float(np.median(r.step_seconds))}
+        out["episode"].append(row)
+        cum = np.cumsum(r.step_seconds)
+        curves[f"{name} (host env)"] = [(0, 0.0)] + [(i, float(cum[i - 1])) for i in range(args.chunk, r.length + 1, args.chunk)]
+        print(json.dumps(row), flush=True)
+
     run_part = {
         "ea_episode": lambda: episode("ensemble_action", ea, args.episode_steps),
         "dd_episode": lambda: episode("dd", dd, args.dd_episode_steps or args.episode_steps),
         "batched": part_batched,
         "dt": part_dt,
+        "ea_host": lambda: host_episode("ensemble_action", ea, args.episode_steps),
+        "dd_host": lambda: host_episode("dd", dd, args.dd_episode_steps or args.episode_steps),
     }
     for part in parts:
         run_part[part]()

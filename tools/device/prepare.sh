@@ -2,8 +2,9 @@
 # On the CPU machine, once per new checkout, before the first device call: install the project
 # (so pip resolves the dependency versions), fetch wheels of exactly those versions into .whl/
 # (../shared/device/fetch-wheels.sh), check they match the install and that it imports, and make the hopper
-# and walker2d medium-expert datasets that dd_train_sweep.sh / train_models.sh carry (.data/, git-ignored; with the
-# wheels already fetched the hopper file took 90 s on the 2-core CPU in session 10, the walker2d one 155 s in session 11).
+# and walker2d medium-expert and medium datasets that dd_train_sweep.sh / train_models.sh carry (.data/, git-ignored; with the
+# wheels already fetched the hopper-ME file took 90 s on the 2-core CPU in session 10, walker2d-ME 155 s in session 11,
+# hopper-medium 66 s and walker2d-medium 98 s in session 12; 35 MB in all).
 # Usage: bash tools/device/prepare.sh [--no-data]
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -29,10 +30,11 @@ print(f"{len(wheels)} wheels match the versions installed here")
 PY
 python3 -c "import mujoco, mujoco.mjx, brax, gymnasium; print('mujoco', mujoco.__version__, 'imports')" 2>&1 | grep -v warp
 grep -qx '/.data/' .git/info/exclude 2>/dev/null || echo '/.data/' >> .git/info/exclude
-for env in hopper walker2d; do
-  if [ "${1:-}" != "--no-data" ] && [ ! -f .data/$env-medium-expert.hdf5 ]; then
+for spec in hopper:medium-expert walker2d:medium-expert hopper:medium walker2d:medium; do
+  IFS=: read -r env ds <<< "$spec"
+  if [ "${1:-}" != "--no-data" ] && [ ! -f .data/$env-$ds.hdf5 ]; then
     mkdir -p .data
-    python3 experiments/make_datasets.py --env $env --dataset medium-expert --steps 30000 --out .data/$env-medium-expert.hdf5 2>&1 | grep -v warp | tail -2
+    python3 experiments/make_datasets.py --env $env --dataset $ds --steps 30000 --out .data/$env-$ds.hdf5 2>&1 | grep -v warp | tail -2
   fi
 done
 ls -la .whl .data 2>/dev/null | head -30; du -sh .whl .data 2>/dev/null

@@ -1,0 +1,92 @@
+"""One episode on the host's MuJoCo C (Gymnasium's v4 env, the one D4RL used) with a jitted batch policy.
+
+The paper's setting for its timings: the physics on the CPU, the networks on the accelerator.
+At B = 1 an MJX step on a GPU is a few milliseconds of kernel-launch latency (docs/benchmarks.md)
+where MuJoCo C takes about 0.1 ms, so one latency-bound episode runs faster this way; batches
+of episodes belong on MJX (`jaxplan.envs.make_rollout`). The policy is any batch `Policy` of
+this package (DD, Static, Ensemble Action, DT) run with a batch of one: its step is jitted
+once, and at B = 1 the planner's batch-level "any episode needs a plan" condition is the
+episode's own decision, so a step without a plan runs no denoiser here either.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxplan.envs.rollout import Policy
+
+GYMNASIUM_IDS = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}
+
+
+class HostEpisode(NamedTuple):
+    """Outcome and timing of one host-stepped episode."""
+
+    returns: float  # sum of rewards until the episode ended
+    length: int  # env steps taken
+    terminated: bool  # ended by the task's termination
+    truncated: bool  # ended by the step limit
+    seconds: float  # wall-clock of the steps (compile excluded)
+    compile_seconds: float  # the first, compiling calls of init and step (another observation)
+    step_seconds: np.ndarray  # [length] wall-clock of each step: policy call + env step
+    policy_state: Any  # the policy's final state (a batch of one)
+
+
+def make_gym_env(name: str, terminate_when_unhealthy: bool = True):
+    """Gymnasium's MuJoCo C environment for `name` (Hopper-v4 / Walker2d-v4), without its time limit."""
+    if name not in GYMNASIUM_IDS:
+        raise ValueError(f"unknown environment {name!r}; valid names: {sorted(GYMNASIUM_IDS)}")
+    import warnings
+
+    import gymnasium as gym
+
+    with warnings.catch_warnings():  # "Hopper-v4 is out of date": v4 is D4RL's (v5 changed the reward)
+        warnings.simplefilter("ignore")
+        return gym.make(GYMNASIUM_IDS[name], terminate_when_unhealthy=terminate_when_unhealthy).unwrapped
+
+
+def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int = 0) -> HostEpisode:
+    """Run one episode of at most `steps` steps: the jitted policy acts, `gym_env` steps on the host."""
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    init = jax.jit(policy.init)
+
+    @jax.jit
+    def step(params, st, obs, key, t):  # one key per step, derived on the device from the step index
+        return policy.step(params, st, obs, jnp.ones((1,), bool), jax.random.fold_in(key, t)[None])
+
+    key_init, key_steps = jax.random.split(jax.random.PRNGKey(seed))
+    init_keys = jax.random.split(key_init, 1)
+
+    def obs_of(o) -> np.ndarray:
+        return np.asarray(o, np.float32)[None]
+
+    t0 = time.perf_counter()  # compile both functions on an observation of another seed
+    obs, _ = gym_env.reset(seed=seed + 1000)
+    st = init(params, obs_of(obs), init_keys)
+    np.asarray(step(params, st, obs_of(obs), key_steps, np.int32(0))[0])
+    compile_s = time.perf_counter() - t0
+
+    obs, _ = gym_env.reset(seed=seed)
+    st = jax.block_until_ready(init(params, obs_of(obs), init_keys))
+    times, ret, terminated, n = [], 0.0, False, 0
+    t_start = time.perf_counter()
+    for t in range(steps):
+        t_step = time.perf_counter()
+        a, st = step(params, st, obs_of(obs), key_steps, np.int32(t))
+        action = np.asarray(a[0], np.float64)  # waits for the device
+        if not np.all(np.isfinite(action)):
+            raise FloatingPointError(f"the policy returned a non-finite action at step {t}: {action}")
+        obs, reward, terminated, _, _ = gym_env.step(action)
+        times.append(time.perf_counter() - t_step)
+        ret += float(reward)
+        n = t + 1
+        if terminated:
+            break
+    seconds = time.perf_counter() - t_start
+    jax.block_until_ready(st)
+    return HostEpisode(ret, n, bool(terminated), not terminated and n == steps, seconds, compile_s, np.asarray(times), st)
