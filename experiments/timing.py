@@ -279,7 +279,8 @@ def main(argv=None) -> int:
         row = {"env": args.env, "method": name, "steps": steps, "seconds": r.seconds, "compile_seconds": r.compile_seconds,
                "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "env_backend": "mujoco-c (host)",
                "host_cpu": cpu_name(), "timed_as": "host env, one jitted policy call per step",
-               "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length,
+               "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length, "episode_return": r.returns,
+               "normalized_return": float(envs.normalized_score(args.env, r.returns)),
                "median_step_seconds": float(np.median(r.step_seconds))}
         out["episode"].append(row)
         cum = np.cumsum(r.step_seconds)
