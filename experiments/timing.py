@@ -56,7 +56,11 @@ def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
 def build_planner_parts(args, env):
     """(sample_fn, sampler config, ensemble config, PlannerConfig, PlannerParams, u samples, U-Net params, weights)."""
     d, a = env.observation_size, env.action_size
-    o = random_obs(env)  # [T, B, d]: the normaliser's data (random weights) and the uncertainty samples
+    # [T, B, d]: the normaliser's data (random weights) and the uncertainty samples; --random-obs
+    # loads the same rollout saved by --save-random-obs (it skips the MJX rollout's compile).
+    o = np.load(args.random_obs) if args.random_obs else random_obs(env)
+    if o.ndim != 3 or o.shape[-1] != d:
+        raise SystemExit(f"--random-obs {args.random_obs}: expected [T, B, {d}] observations, got {o.shape}")
     if args.diffuser:
         from jaxplan.planners.build import load_models
 
@@ -173,6 +177,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-termination", action="store_true")
     ap.add_argument("--unroll-ls", action="store_true", help="env with LocomotionConfig.unroll_line_search=True")
     ap.add_argument("--fixed-newton", type=int, default=0, help="env with LocomotionConfig.fixed_newton_iterations (0: MJX's while_loop)")
+    ap.add_argument("--random-obs", help=".npy of random-action observations [T, B, obs_dim] for the random-weight normalisers "
+                                         "(default: a 50-step MJX rollout of 32 episodes, compiled here)")
+    ap.add_argument("--save-random-obs", help="write that rollout's observations to this .npy and exit")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/timing")
     args = ap.parse_args(argv)
@@ -197,6 +204,10 @@ def main(argv=None) -> int:
         ap.error(f"--fixed-newton must be >= 0 (0: MJX's while_loop), got {args.fixed_newton}")
     os.makedirs(args.out, exist_ok=True)
 
+    if args.save_random_obs:
+        np.save(args.save_random_obs, random_obs(envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)))
+        print(f"wrote {args.save_random_obs}")
+        return 0
     terminate = bool(args.diffuser) and not args.no_termination
     env = envs.make(args.env, terminate_when_unhealthy=terminate, episode_length=None, unroll_line_search=args.unroll_ls,
                      fixed_newton_iterations=args.fixed_newton or None)
