@@ -12,7 +12,7 @@ DEADLINE=${DEADLINE:-450}; source tools/device/clock.sh  # left, stage, the whee
 CMDBUF=${CMDBUF:---xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL}
 RO=.data/random_obs_hopper.npy  # make it on the CPU: python experiments/timing.py --save-random-obs $RO; carry it
 common="experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 $( [ -f $RO ] && echo --random-obs $RO )"
-XLA_FLAGS="$CMDBUF" stage ${CMDBUF_SECONDS:-320} python3 $common --parts ea_host,dd_host --dd-episode-steps ${DD_STEPS:-1000} \
+XLA_FLAGS="$CMDBUF" stage ${CMDBUF_SECONDS:-320} python3 $common --parts ${PARTS:-ea_host,dd_host} --dd-episode-steps ${DD_STEPS:-1000} \
   --out /tmp/th_cmdbuf > /tmp/logs/timing_cmdbuf.log 2>&1
 echo "command buffers ($CMDBUF) rc=$?"
 stage 200 python3 $common --parts ea_host --out /tmp/th_default > /tmp/logs/timing_default.log 2>&1
