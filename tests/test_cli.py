@@ -108,10 +108,13 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     import timing
     out = tmp_path / "t"
     assert timing.main(["--dim", "8", "--K", "3", "--horizon", "8", "--episode-steps", "20", "--chunk", "10",
-                        "--table-steps", "10", "--parts", "ea_episode", "--episode-timing", "whole",
+                        "--table-steps", "10", "--parts", "ea_episode,ea_host", "--episode-timing", "whole",
                         "--delta", "1e9", "--out", str(out)]) == 0
     rows = json.loads((out / "episode_timing.json").read_text())
-    assert [r["timed_as"] for r in rows] == ["one call"]  # no Figure 3 pieces, so no second compile
+    # no Figure 3 pieces, so no second compile; then the same episode rule on the host's MuJoCo C
+    assert [r["timed_as"] for r in rows] == ["one call", "host env, one jitted policy call per step"]
+    host = rows[1]
+    assert host["env_backend"] == "mujoco-c (host)" and host["episode_length"] == 20 and host["replans"] == 3
     row = rows[0]
     assert {"env", "method", "steps", "seconds", "compile_seconds", "replans", "unet_params", "device"} <= set(row)
     assert row["method"] == "ensemble_action" and row["steps"] == 20 and row["episode_length"] == 20
