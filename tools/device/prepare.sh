@@ -37,4 +37,8 @@ for spec in hopper:medium-expert walker2d:medium-expert hopper:medium walker2d:m
     python3 experiments/make_datasets.py --env $env --dataset $ds --steps 30000 --out .data/$env-$ds.hdf5 2>&1 | grep -v warp | tail -2
   fi
 done
+# timing_host.sh's random-weight normalisers (timing.py --random-obs): spares the device an MJX compile (55 s here)
+if [ "${1:-}" != "--no-data" ] && [ ! -f .data/random_obs_hopper.npy ]; then
+  python3 experiments/timing.py --save-random-obs .data/random_obs_hopper.npy 2>&1 | grep -v warp | tail -1
+fi
 ls -la .whl .data 2>/dev/null | head -30; du -sh .whl .data 2>/dev/null
