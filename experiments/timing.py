@@ -202,12 +202,12 @@ def main(argv=None) -> int:
         ap.error("--batched-steps needs one value per --batch")
     if args.fixed_newton < 0:
         ap.error(f"--fixed-newton must be >= 0 (0: MJX's while_loop), got {args.fixed_newton}")
-    os.makedirs(args.out, exist_ok=True)
-
     if args.save_random_obs:
         np.save(args.save_random_obs, random_obs(envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)))
         print(f"wrote {args.save_random_obs}")
         return 0
+    os.makedirs(args.out, exist_ok=True)
+
     terminate = bool(args.diffuser) and not args.no_termination
     env = envs.make(args.env, terminate_when_unhealthy=terminate, episode_length=None, unroll_line_search=args.unroll_ls,
                      fixed_newton_iterations=args.fixed_newton or None)
