@@ -223,7 +223,8 @@ def main(argv=None) -> int:
     dd = make_planner(sample, ecfg, pcfg.replace(method="dd", chunk_fractions=(1.0,)))
     ea = make_planner(sample, ecfg, pcfg, delta=delta)
     meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
-            "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__}
+            "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__,
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
     out = {"table2": [], "episode": [], "batched": []}
     curves: dict = {}
 
