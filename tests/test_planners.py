@@ -221,3 +221,53 @@ def test_load_models_checks_the_env_it_is_asked_for():
     assert load_models(dd, ens, "hopper").diffuser_config.env == "hopper"
     with pytest.raises(ValueError, match="for 'hopper', not 'walker2d'"):
         load_models(dd, ens, "walker2d")
+
+
+def _unconditional_ops(hlo: str) -> str:
+    """The optimised HLO's instructions that run whatever the conditionals decide: ENTRY and what
+    it calls (loop bodies included), without descending into a conditional's branches."""
+    import re
+
+    comps, name, body = {}, None, []
+    for line in hlo.splitlines():
+        head = re.match(r"^(ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if head and not line.startswith(" "):
+            name, body = ("ENTRY" if head.group(1) else head.group(2)), []
+        elif line.startswith("}") and name:
+            comps[name] = body
+            name = None
+        elif name:
+            body.append(line)
+    seen, todo, out = set(), ["ENTRY"], []
+    while todo:
+        c = todo.pop()
+        if c in seen or c not in comps:
+            continue
+        seen.add(c)
+        for line in comps[c]:
+            out.append(line)
+            if " conditional(" in line:
+                continue  # its branches run only when taken
+            todo += re.findall(r"(?:body|condition|calls|to_apply)=%?([\w.\-]+)", line)
+    return "\n".join(out)
+
+
+def test_one_episode_runs_the_sampler_only_inside_a_conditional(parts):
+    """B = 1: no denoiser op outside a taken branch, so a step without a plan runs no U-Net.
+
+    Session 12 found the compaction loop at B = 1 gathering row 0 whatever the loop index, so
+    XLA hoisted the whole sampler out of it and every step paid for a plan (CPU: 0.54 s against
+    2 ms for a dim-32 U-Net).
+    """
+    env, sample, ecfg, params = parts
+    policy = make_planner(sample, ecfg, PlannerConfig(horizon=H, nfe_per_plan=2 * K), delta=1e9)
+    obs = jnp.zeros((1, 3))
+    st = jax.jit(policy.init)(params, obs, jax.random.split(jax.random.PRNGKey(0), 1))
+    args = (params, st, obs, jnp.ones((1,), bool), jax.random.split(jax.random.PRNGKey(1), 1))
+    hlo = jax.jit(policy.step).lower(*args).compile().as_text()
+    assert "convolution(" in hlo  # the U-Net is in the program ...
+    assert "convolution(" not in _unconditional_ops(hlo)  # ... only behind the replanning decision
+    _, new = jax.jit(policy.step)(*args)
+    assert int(new.replans[0]) == 1 and int(new.sampler_calls) == 1  # the first step plans
+    _, later = jax.jit(policy.step)(params, new, obs, args[3], args[4])
+    assert int(later.replans[0]) == 1 and int(later.sampler_calls) == 1  # the next one does not

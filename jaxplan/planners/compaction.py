@@ -50,6 +50,20 @@ def sample_where_needed(
     sizes = tuple(sorted(set(int(c) for c in chunk_sizes)))
     if sizes[0] < 1:
         raise ValueError(f"chunk sizes must be >= 1, got {sizes}")
+    if b == 1:
+        # One episode: a plain lax.cond. In the loop below every gathered row would be row 0, so
+        # the sampler's inputs would not depend on the loop and XLA's loop-invariant code motion
+        # hoists the whole sampler out of it: it then ran at every step, plan needed or not
+        # (measured on the CPU in session 12: a step without a plan cost as much as one with).
+        one = jnp.ones((), jnp.int32)
+
+        def sample_one(cur):
+            return sample_fn(keys, inputs).astype(cur.dtype), one, one
+
+        def keep(cur):
+            return cur, 0 * one, 0 * one
+
+        return jax.lax.cond(need[0], sample_one, keep, current)
     n = jnp.sum(need.astype(jnp.int32))
     # Indices of needing rows first (in order), then the fill value b; padded so any chunk
     # starting before n can be sliced without running off the end.
