@@ -49,9 +49,11 @@ def bench_gymnasium(name: str, steps: int) -> dict:
     """Steps/s of one Gymnasium v4 env stepped in a Python loop (resets on termination)."""
     import gymnasium as gym
 
+    from jaxplan.envs.host import GYMNASIUM_IDS
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        g = gym.make({"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}[name])
+        g = gym.make(GYMNASIUM_IDS[name])  # with its wrappers, as a user steps it
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (steps, g.action_space.shape[0]))
     g.reset(seed=0)

@@ -1,21 +1,17 @@
 """jaxplan's MJX Hopper/Walker2d against Gymnasium's CPU MuJoCo v4 environments (D4RL's XML and reward)."""
 
-import warnings
-
-import gymnasium as gym
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxplan.envs.host import make_gym_env
+
 TOL = {"hopper": 1e-3, "walker2d": 3e-3}
-GYM_ID = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}
 
 
 def _drive(name, env_fns, controller, steps, seed):
     """Step both simulators from one initial state with the same actions; return per-step errors."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        ref = gym.make(GYM_ID[name]).unwrapped
+    ref = make_gym_env(name)
     fns = env_fns(name)
     rng = np.random.default_rng(seed)
     ref.reset(seed=seed)

@@ -55,13 +55,13 @@ def sample_where_needed(
         # the sampler's inputs would not depend on the loop and XLA's loop-invariant code motion
         # hoists the whole sampler out of it: it then ran at every step, plan needed or not
         # (measured on the CPU in session 12: a step without a plan cost as much as one with).
-        one = jnp.ones((), jnp.int32)
+        one, zero = jnp.ones((), jnp.int32), jnp.zeros((), jnp.int32)
 
         def sample_one(cur):
             return sample_fn(keys, inputs).astype(cur.dtype), one, one
 
         def keep(cur):
-            return cur, 0 * one, 0 * one
+            return cur, zero, zero
 
         return jax.lax.cond(need[0], sample_one, keep, current)
     n = jnp.sum(need.astype(jnp.int32))
