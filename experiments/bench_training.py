@@ -8,6 +8,8 @@ Measures, on the default device:
   - plan-sampling latency at B = 1 and B = 100 (K = 100, classifier-free guidance: both passes
     fused into one 2B call per step);
   - the sampling floor: FLOPs per plan (unet_forward_flops x NFE x B) / measured matmul rate;
+  - one denoiser call (U-Net forward) at --forward-rows rows: latency and achieved TFLOP/s, to find
+    the row counts where the convolutions leave the matmul rate (part "forward");
   - the loss after the same number of steps in float32 and in bfloat16 (same init, data, rng).
 Training data are synthetic smooth episodes (only speed is measured; --dataset FILE uses real data).
 
@@ -29,7 +31,7 @@ import numpy as np
 
 from jaxplan.data import Dataset, fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
-from jaxplan.nets import count_params, make_unet, unet_forward_flops
+from jaxplan.nets import count_params, dummy_unet_inputs, make_unet, unet_forward_flops
 from jaxplan.provenance import device_name
 from jaxplan.training import (
     DiffuserTrainConfig,
@@ -118,20 +120,24 @@ def main() -> None:
     p.add_argument("--dim", type=int, default=None, help="U-Net dim (default 128; 8 with --smoke)")
     p.add_argument("--steps-per-call", type=int, default=None)
     p.add_argument("--calls", type=int, default=None)
-    p.add_argument("--parts", default="diffusion,ensemble,sampling", help="comma list of diffusion, ensemble, sampling")
+    p.add_argument("--parts", default="diffusion,ensemble,sampling,forward",
+                   help="comma list of diffusion, ensemble, sampling, forward")
     p.add_argument("--batches", type=int, nargs="+", default=[32, 256], help="diffusion training batch sizes")
     p.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=DTYPES)
     p.add_argument("--sample-batches", type=int, nargs="+", default=[1, 100], help="plan-sampling batch sizes")
+    p.add_argument("--forward-rows", type=int, nargs="+", default=[2, 20, 100, 200, 400, 2000],
+                   help="rows per timed U-Net forward (a guided plan step of B episodes has 2B rows)")
     args = p.parse_args()
-    sizes = {"--batches": args.batches, "--sample-batches": args.sample_batches,
+    sizes = {"--batches": args.batches, "--sample-batches": args.sample_batches, "--forward-rows": args.forward_rows,
              **{f: [v] for f, v in (("--dim", args.dim), ("--steps-per-call", args.steps_per_call), ("--calls", args.calls))
                 if v is not None}}
     for flag, values in sizes.items():
         if any(v < 1 for v in values):
             p.error(f"{flag} must be >= 1, got {values}")
     parts = set(args.parts.split(","))
-    if parts - {"diffusion", "ensemble", "sampling"}:
-        p.error(f"unknown --parts {sorted(parts - {'diffusion', 'ensemble', 'sampling'})}")
+    known = {"diffusion", "ensemble", "sampling", "forward"}
+    if parts - known:
+        p.error(f"unknown --parts {sorted(parts - known)}; valid: {sorted(known)}")
     smoke = args.smoke
     dd_base = DiffuserTrainConfig(env=args.env, grad_accum=1)
     if smoke:
@@ -195,7 +201,7 @@ def main() -> None:
         print(f"ensemble {dtype}: {json.dumps(r)}", flush=True)
         save()
 
-    flops_fwd = unet_forward_flops(ucfg, batch=1) if "sampling" in parts else None
+    flops_fwd = unet_forward_flops(ucfg, batch=1) if parts & {"sampling", "forward"} else None
     result["unet_forward_flops_b1"] = flops_fwd
     scfg = SamplerConfig(horizon=ucfg.horizon, obs_dim=ucfg.obs_dim, steps=dd_base.diffusion_steps)
     nfe = nfe_per_plan(scfg)
@@ -219,6 +225,27 @@ def main() -> None:
                 "latency_over_floor": None if floor is None else lat / floor,
             }
             print(f"sampling B={b} {dtype}: {json.dumps(result['sampling'][f'b{b}_{dtype}'])}", flush=True)
+            save()
+
+    result["forward"] = {}
+    for dtype in args.dtypes if "forward" in parts else ():
+        apply = jax.jit(mixed_precision(net.apply, dtype))
+        p_cast = cast_floating(params, jnp.dtype(dtype))
+        rate = result["matmul_flops_per_s"]["bfloat16" if dtype == "bfloat16" else "float32_default"]
+        for rows in args.forward_rows:
+            inputs = dummy_unet_inputs(ucfg, rows)
+            t0 = time.perf_counter()
+            jax.block_until_ready(apply(p_cast, *inputs))
+            compile_s = time.perf_counter() - t0
+            lat = float(np.median(timed(lambda: apply(p_cast, *inputs), repeats)))
+            achieved = None if flops_fwd is None else flops_fwd * rows / lat
+            result["forward"][f"r{rows}_{dtype}"] = {
+                "latency_s": lat,
+                "first_call_s": compile_s,
+                "flops_per_s": achieved,
+                "fraction_of_matmul_rate": None if achieved is None else achieved / rate,
+            }
+            print(f"forward rows={rows} {dtype}: {json.dumps(result['forward'][f'r{rows}_{dtype}'])}", flush=True)
             save()
 
     save()
@@ -261,6 +288,14 @@ def markdown(r: dict[str, Any]) -> str:
         floor = "n/a" if v["floor_s"] is None else f"{v['floor_s'] * 1e3:.2f} ms"
         ratio = "n/a" if v["latency_over_floor"] is None else f"{v['latency_over_floor']:.1f}x"
         lines.append(f"| B = {b[1:]} | {dtype} | {v['latency_s'] * 1e3:.1f} ms | {fl} | {floor} | {ratio} |")
+    if r.get("forward"):
+        lines += ["", "| one U-Net forward, rows | dtype | latency | TFLOP/s | of the matmul rate | first call s |",
+                  "|---|---|---|---|---|---|"]
+        for key, v in r["forward"].items():
+            rows, dtype = key.split("_", 1)
+            tf = "n/a" if v["flops_per_s"] is None else f"{v['flops_per_s'] / 1e12:.3g}"
+            frac = "n/a" if v["fraction_of_matmul_rate"] is None else f"{v['fraction_of_matmul_rate']:.0%}"
+            lines.append(f"| {rows[1:]} | {dtype} | {v['latency_s'] * 1e3:.2f} ms | {tf} | {frac} | {v['first_call_s']:.1f} |")
     return "\n".join(lines) + "\n"
 
 

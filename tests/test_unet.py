@@ -157,3 +157,39 @@ def test_config_validation(kwargs, match):
 def test_obs_dim_is_required():
     with pytest.raises(TypeError):
         UnetConfig()  # type: ignore[call-arg]
+
+
+def _conv_flops_lower_bound(cfg: UnetConfig) -> float:
+    """2 x MACs of the U-Net's stride-1 convolutions alone (no transposed convs, norms or MLPs)."""
+    k = cfg.kernel_size
+    dims = [cfg.obs_dim] + [cfg.dim * m for m in cfg.dim_mults]
+    in_out = list(zip(dims[:-1], dims[1:]))
+    lengths = [cfg.horizon // 2**i for i in range(len(in_out))]
+
+    def res(i, o, length):  # two k-wide convs and a 1x1 residual projection when the widths differ
+        return 2 * length * (k * i * o + k * o * o + (i * o if i != o else 0))
+
+    total = sum(res(a, b, lengths[n]) + res(b, b, lengths[n]) for n, (a, b) in enumerate(in_out))
+    total += 2 * res(dims[-1], dims[-1], lengths[-1])
+    for n, (a, b) in reversed(list(enumerate(in_out))[1:]):
+        total += res(2 * b, a, lengths[n]) + res(a, a, lengths[n])
+    return float(total + 2 * cfg.horizon * k * cfg.dim * cfg.dim)
+
+
+def test_forward_flops_count_the_convolutions_and_scale_with_batch():
+    # Session 13's H100 counted 10 MFLOP for this 3 GFLOP net (compiled cost analysis misses cuDNN
+    # convs, and the uncompiled one reports nothing there); the count now comes from the jaxpr, so it
+    # must cover the convs' own work, agree with XLA's CPU estimate and be linear in the batch.
+    from jaxplan.nets import unet_forward_flops
+
+    cfg = UnetConfig(obs_dim=11)
+    one, eight = unet_forward_flops(cfg, batch=1), unet_forward_flops(cfg, batch=8)
+    bound = _conv_flops_lower_bound(cfg)
+    assert bound > 1e9
+    # XLA skips the zero-padded taps at the sequence ends: 0.5% under this bound at H = 100.
+    assert 0.95 * bound <= one <= 1.5 * bound, (one, bound)
+    assert eight == pytest.approx(8 * one, rel=0.01)
+    net = make_unet(cfg)
+    params = jax.eval_shape(net.init, jax.random.key(0))
+    xla_cpu = jax.jit(net.apply).lower(params, *dummy_unet_inputs(cfg, 1)).cost_analysis()["flops"]
+    assert one == pytest.approx(xla_cpu, rel=0.01)

@@ -251,12 +251,23 @@ def unet_param_count(config: UnetConfig) -> int:
 
 
 def unet_forward_flops(config: UnetConfig, batch: int = 1) -> Optional[float]:
-    """XLA's cost-analysis FLOP estimate of one forward pass, or None if the backend reports none."""
+    """FLOPs of one forward pass, counted on the jaxpr (same on every backend); None if uncountable.
+
+    Counted by ``jax.experimental.roofline`` (its ``unfused_flops``: every op's own FLOPs) rather than
+    XLA's cost analysis: compiled for the GPU, the convolutions are cuDNN custom calls that it counts
+    as nearly free (about 10 MFLOP for this 3 GFLOP net), and before compilation the GPU backend
+    reports no estimate at all (both seen on an H100 in session 13; jax-ml/jax#22249, #22713).
+    """
     net = make_unet(config)
     params = jax.eval_shape(net.init, jax.random.key(0))
     args = dummy_unet_inputs(config, batch)
-    compiled = jax.jit(net.apply).lower(params, *args).compile()
-    cost = compiled.cost_analysis()
+    try:
+        from jax.experimental import roofline
+
+        _, result = roofline.roofline(net.apply)(params, *args)
+        return float(result.unfused_flops)
+    except (ImportError, AttributeError, NotImplementedError):  # an older/newer jax without it
+        cost = jax.jit(net.apply).lower(params, *args).cost_analysis()
     # Older jax returned a list with one dict per computation; newer returns the dict.
     if isinstance(cost, (list, tuple)):
         cost = cost[0] if cost else None
