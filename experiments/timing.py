@@ -43,6 +43,7 @@ from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_n
 from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
 from jaxplan.planners.dt import DTParams, RewardInObs, TARGET_RETURNS, make_dt_policy
 from jaxplan.provenance import command_line, cpu_name, device_name, git_commit
+from jaxplan.training import cast_floating, mixed_precision
 
 
 def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
@@ -75,7 +76,11 @@ def build_planner_parts(args, env):
         params = PlannerParams(make_unet(ucfg).init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
         steps_k, weights = args.K, "random (untrained)"
     scfg = SamplerConfig(horizon=ucfg.horizon, obs_dim=d, steps=steps_k)
-    sample = make_sampler(make_unet(ucfg).apply, make_schedule(scfg.steps), scfg)
+    denoise = make_unet(ucfg).apply
+    if args.sample_dtype != "float32":  # convs and matmuls on bf16 operands; the U-Net cast once, here
+        denoise = mixed_precision(denoise, args.sample_dtype)
+        params = params._replace(unet=cast_floating(params.unet, jnp.dtype(args.sample_dtype)))
+    sample = make_sampler(denoise, make_schedule(scfg.steps), scfg)
     pcfg = PlannerConfig(horizon=ucfg.horizon, nfe_per_plan=nfe_per_plan(scfg), chunk_fractions=tuple(args.fractions))
     norm = params.ensemble_normalizer
     _, u = predict(ecfg, params.ensemble, norm.normalize(o[:-1].reshape(-1, d)), norm.normalize(o[1:].reshape(-1, d)))
@@ -180,6 +185,8 @@ def main(argv=None) -> int:
     ap.add_argument("--random-obs", help=".npy of random-action observations [T, B, obs_dim] for the random-weight normalisers "
                                          "(default: a 50-step MJX rollout of 32 episodes, compiled here)")
     ap.add_argument("--save-random-obs", help="write that rollout's observations to this .npy and exit")
+    ap.add_argument("--sample-dtype", default="float32", choices=("float32", "bfloat16"),
+                    help="the denoiser's compute dtype while sampling (bfloat16: mixed precision, float32 norms/activations)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/timing")
     args = ap.parse_args(argv)
@@ -224,7 +231,7 @@ def main(argv=None) -> int:
     ea = make_planner(sample, ecfg, pcfg, delta=delta)
     meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
             "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__,
-            "xla_flags": os.environ.get("XLA_FLAGS", "")}
+            "xla_flags": os.environ.get("XLA_FLAGS", ""), "sample_dtype": args.sample_dtype}
     out = {"table2": [], "episode": [], "batched": []}
     curves: dict = {}
 
@@ -247,7 +254,7 @@ def main(argv=None) -> int:
         print(json.dumps(out["table2"][-1]), flush=True)
 
     def episode(name: str, pol, steps: int) -> None:
-        row = {"env": args.env, "method": name, "steps": steps, "unet_params": n_params, "device": dev}
+        row = {"env": args.env, "method": name, "steps": steps, "unet_params": n_params, "device": dev, "sample_dtype": args.sample_dtype}
         if args.episode_timing in ("pieces", "both"):
             comp, curve, carry = run_in_pieces(env, pol, params, steps, args.chunk, args.seed)
             curves[name] = curve
@@ -278,7 +285,7 @@ def main(argv=None) -> int:
                        # one call = one batched denoiser evaluation (both guidance passes); rows count examples
                        "denoiser_calls": int(ps.sampler_calls) * scfg.steps,
                        "denoiser_rows": int(ps.sampler_rows) * pcfg.nfe_per_plan,
-                       "steps": steps, "compile_seconds": comp, "device": dev}
+                       "steps": steps, "compile_seconds": comp, "device": dev, "sample_dtype": args.sample_dtype}
                 out["batched"].append(row)
                 print(json.dumps(row), flush=True)
                 save()
@@ -290,6 +297,7 @@ def main(argv=None) -> int:
         ps = r.policy_state
         row = {"env": args.env, "method": name, "steps": steps, "seconds": r.seconds, "compile_seconds": r.compile_seconds,
                "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "env_backend": "mujoco-c (host)",
+               "sample_dtype": args.sample_dtype,
                "host_cpu": cpu_name(), "timed_as": "host env, one jitted policy call per step",
                "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length, "episode_return": r.returns,
                "normalized_return": float(envs.normalized_score(args.env, r.returns)),
@@ -317,7 +325,8 @@ def main(argv=None) -> int:
 
 def markdown(out: dict, meta: dict) -> str:
     """Tables of the three measurements."""
-    lines = [f"{meta['env']} on {meta['device']}, {meta['weights']} weights, U-Net {meta['unet_params']:,} params, EA delta {meta['delta']:.5g}.", ""]
+    lines = [f"{meta['env']} on {meta['device']}, {meta['weights']} weights, U-Net {meta['unet_params']:,} params "
+             f"(sampled in {meta.get('sample_dtype', 'float32')}), EA delta {meta['delta']:.5g}.", ""]
     if out["table2"]:
         lines += [f"| Table II: {out['table2'][0]['steps']} steps, B = 1 | seconds | compile s | saved NFE |", "|---|---|---|---|"]
         lines += [f"| {r['method']} | {r['seconds']:.3f} | {r['compile_seconds']:.1f} | {r.get('saved_nfe', float('nan')):.3f} |" for r in out["table2"]]

@@ -111,6 +111,7 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
                         "--table-steps", "10", "--parts", "ea_episode,ea_host", "--episode-timing", "whole",
                         "--delta", "1e9", "--out", str(out)]) == 0
     rows = json.loads((out / "episode_timing.json").read_text())
+    assert {r["sample_dtype"] for r in rows} == {"float32"}  # bf16 sampling: test_diffusion (bf16 is slow on CPU)
     # no Figure 3 pieces, so no second compile; then the same episode rule on the host's MuJoCo C
     assert [r["timed_as"] for r in rows] == ["one call", "host env, one jitted policy call per step"]
     host = rows[1]

@@ -191,6 +191,26 @@ def test_guidance_zero_equals_unconditional(setup, samplers):
     assert not np.allclose(guided[:1], unc, atol=1e-3)
 
 
+def test_bfloat16_sampling_stays_close_to_float32(setup, samplers):
+    """The denoiser in mixed precision (bf16 convs/matmuls, params cast once) gives nearly the same plan."""
+    from jaxplan.training import cast_floating, mixed_precision
+
+    net, params, schedule = setup
+    bf16 = jax.jit(make_sampler(mixed_precision(net.apply, "bfloat16"), schedule, SamplerConfig(horizon=H, obs_dim=D, steps=K)))
+    obs = jax.random.uniform(jax.random.key(8), (2, D), minval=-1, maxval=1)
+    p16 = cast_floating(params, jnp.bfloat16)
+    assert all(x.dtype == jnp.bfloat16 for x in jax.tree.leaves(p16))
+    a = np.asarray(samplers["guided"](params, jax.random.key(9), obs, 0.9))
+    b = np.asarray(bf16(p16, jax.random.key(9), obs, 0.9))
+    assert b.dtype == np.float32 and np.all(np.isfinite(b))
+    np.testing.assert_array_equal(b[:, 0], obs)  # the inpainted first state is exact in either dtype
+    other = np.asarray(samplers["guided"](params, jax.random.key(10), obs, 0.9))  # other noise, float32
+    diff, spread = np.abs(a - b).mean(), np.abs(a - other).mean()
+    print(f"mean |bf16 - f32| {diff:.4f}, mean |f32 - f32 other noise| {spread:.4f}")
+    # bf16 really ran (not bit-equal), and from the same noise it lands far closer than other noise does
+    assert 0 < diff < 0.2 * spread, (diff, spread)
+
+
 def test_sampler_matches_numpy_ddpm_loop():
     """Against a hand-written reverse loop, with a fake network whose eps depends on x, k and the mask."""
     sch = make_schedule(K)

@@ -9,7 +9,9 @@
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 pip install -q -e ".[test]"
-[ -d .whl ] || ../shared/device/fetch-wheels.sh > /dev/null
+# glfw: gymnasium.envs.mujoco imports it (the host-env path, jaxplan/envs/host.py); the GPU image lacks it
+# (session 13 lost its first call to that ImportError).
+ls .whl/glfw-*.whl > /dev/null 2>&1 || ../shared/device/fetch-wheels.sh glfw > /dev/null
 # The wheels are for the GPU image's platform and need not install here, so check instead that
 # each is the version installed here, and that the installed set imports.
 python3 - <<'PY'
@@ -28,7 +30,7 @@ if bad:
     raise SystemExit("wheels in .whl/ differ from this machine's install: " + ", ".join(bad) + "; rm -rf .whl and rerun")
 print(f"{len(wheels)} wheels match the versions installed here")
 PY
-python3 -c "import mujoco, mujoco.mjx, brax, gymnasium; print('mujoco', mujoco.__version__, 'imports')" 2>&1 | grep -v warp
+python3 -c "import mujoco, mujoco.mjx, brax, gymnasium.envs.mujoco; print('mujoco', mujoco.__version__, 'imports')" 2>&1 | grep -v warp
 grep -qx '/.data/' .git/info/exclude 2>/dev/null || echo '/.data/' >> .git/info/exclude
 for spec in hopper:medium-expert walker2d:medium-expert hopper:medium walker2d:medium; do
   IFS=: read -r env ds <<< "$spec"
@@ -42,3 +44,6 @@ if [ "${1:-}" != "--no-data" ] && [ ! -f .data/random_obs_hopper.npy ]; then
   python3 experiments/timing.py --save-random-obs .data/random_obs_hopper.npy 2>&1 | grep -v warp | tail -1
 fi
 ls -la .whl .data 2>/dev/null | head -30; du -sh .whl .data 2>/dev/null
+# The committed checkpoints and the wheels pass the device's 64 MiB tree limit together:
+echo "before a device call: bash tools/device/slim_tree.sh on (and off after it, before the tests)"
+bash tools/device/slim_tree.sh size

@@ -1,0 +1,18 @@
+#!/bin/bash
+# The device copies the working tree (tracked files included) plus what `carry` names, 64 MiB at most.
+# The committed checkpoints (jaxplan/assets/models, ~54 MB) and the wheels (.whl, ~19 MB) together
+# pass that (session 13's first call was refused), and no device script reads those checkpoints.
+# `slim_tree.sh on` takes them out of the working tree (git sparse-checkout; git still tracks them,
+# nothing is deleted from history); `slim_tree.sh off` puts them back. Run `off` before the tests.
+# Usage: bash tools/device/slim_tree.sh on|off|size
+set -euo pipefail
+cd "$(git rev-parse --show-toplevel)"
+case "${1:-}" in
+  on) git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' ;;
+  off) git sparse-checkout disable ;;
+  size) ;;
+  *) echo "usage: $0 on|off|size" >&2; exit 2 ;;
+esac
+# What travels without carry: tracked files present in the tree and untracked files git does not ignore.
+{ git ls-files -t | awk '$1 != "S" {print substr($0, 3)}'; git ls-files --others --exclude-standard; } \
+  | while read -r f; do [ -f "$f" ] && stat -c %s "$f"; done | awk '{s += $1} END {printf "working tree that travels: %.1f MiB (+ carry; 64 MiB in all)\n", s / 1048576}'
