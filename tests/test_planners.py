@@ -8,7 +8,7 @@ import pytest
 import jaxplan.envs as envs
 from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule
-from jaxplan.nets import EnsembleConfig, UnetConfig, make_ensemble, make_unet
+from jaxplan.nets import EnsembleConfig, UnetConfig, make_ensemble, make_unet, predict
 from jaxplan.planners import (
     PlannerConfig,
     PlannerParams,
@@ -266,7 +266,12 @@ def test_one_episode_runs_the_sampler_only_inside_a_conditional(parts):
     args = (params, st, obs, jnp.ones((1,), bool), jax.random.split(jax.random.PRNGKey(1), 1))
     hlo = jax.jit(policy.step).lower(*args).compile().as_text()
     assert "convolution(" in hlo  # the U-Net is in the program ...
-    assert "convolution(" not in _unconditional_ops(hlo)  # ... only behind the replanning decision
+    always = _unconditional_ops(hlo)
+    assert "convolution(" not in always  # ... only behind the replanning decision
+    # Without a plan the action is the decision pass's own: one ensemble pass runs unconditionally
+    # (session 13: the second, identical pass was half of a planless step on the CPU).
+    one_pass = jax.jit(lambda p, o: predict(ecfg, p, o, o)).lower(params.ensemble, obs).compile().as_text()
+    assert always.count(" dot(") == one_pass.count(" dot(") > 0
     _, new = jax.jit(policy.step)(*args)
     assert int(new.replans[0]) == 1 and int(new.sampler_calls) == 1  # the first step plans
     _, later = jax.jit(policy.step)(params, new, obs, args[3], args[4])

@@ -144,7 +144,7 @@ def make_planner(
         elif config.method == "static":
             need = active & exhausted
         else:
-            _, u_next = act(params, obs, st.plan, st.index)
+            a_keep, u_next = act(params, obs, st.plan, st.index)
             need = active & (exhausted | ~(u_next < st.delta))  # NaN u also replans
 
         dn = params.diffuser_normalizer
@@ -153,11 +153,27 @@ def make_planner(
             plan = sample_fn(params.unet, keys, dn.normalize(obs_rows), config.target_return)
             return dn.unnormalize(plan)
 
-        plan, calls, rows = sample_where_needed(
-            sample_rows, need, rng, obs, st.plan, chunk_sizes_for(b, config.chunk_fractions)
-        )
-        index = jnp.where(need, 1, st.index)
-        action, u = act(params, obs, plan, index)
+        if b == 1 and not always and config.method == "ensemble_action":
+            # One episode: without a new plan the action is the decision pass's own (same obs,
+            # plan and index), so one conditional holds the sampler and the second ensemble
+            # pass (2-core CPU, session 13: a step without a plan 2.24 -> 1.25 ms, bench_host_step.py).
+            one, zero = jnp.ones((), jnp.int32), jnp.zeros((), jnp.int32)
+
+            def replan(_):
+                plan = sample_rows(rng, obs).astype(st.plan.dtype)
+                index = jnp.ones_like(st.index)
+                return (plan, index, *act(params, obs, plan, index), one, one)
+
+            def keep(_):
+                return st.plan, st.index, a_keep, u_next, zero, zero
+
+            plan, index, action, u, calls, rows = jax.lax.cond(need[0], replan, keep, None)
+        else:
+            plan, calls, rows = sample_where_needed(
+                sample_rows, need, rng, obs, st.plan, chunk_sizes_for(b, config.chunk_fractions)
+            )
+            index = jnp.where(need, 1, st.index)
+            action, u = act(params, obs, plan, index)
         live = active.astype(jnp.int32)
         new = st.replace(
             plan=plan,

@@ -1,0 +1,121 @@
+"""Benchmark: what one B = 1 step of the host-env episode costs, piece by piece.
+
+`jaxplan.envs.host.run_host_episode` steps MuJoCo C on the host and calls the jitted planner
+once per step. Its per-step time (session 13, H100: 3.0 ms median for EA without a plan, 90 ms
+with one) is taken apart here, each piece timed alone as the median of --repeats calls, each
+call blocked on its result as the episode loop does:
+
+  - dispatch: a jitted no-op over the step's own arguments (params pytree, planner state, obs,
+    key, step index) returning an action: argument flattening, launch, the action's copy back;
+  - ensemble: the inverse-dynamics ensemble's forward on one (obs, next obs) pair;
+  - ea_no_plan: Ensemble Action's whole step when no episode needs a plan (delta = inf, a
+    fresh plan): two ensemble passes, the "any episode needs a plan" conditional, bookkeeping;
+  - plan: DD's step, which samples a plan every call (K denoiser calls of 2 rows, guided);
+  - gym: one Gymnasium Hopper-v4 step (MuJoCo C).
+
+Random weights (as experiments/timing.py): the timings are real, the returns are not.
+GPU:  python experiments/bench_host_step.py --out DIR
+CPU:  python experiments/bench_host_step.py --out DIR --dim 8 --K 3 --horizon 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import timing  # noqa: E402  (its network builder: same random-weight setup as the episode timings)
+
+import jaxplan.envs as envs  # noqa: E402
+from jaxplan.envs.host import make_gym_env  # noqa: E402
+from jaxplan.nets import predict  # noqa: E402
+from jaxplan.planners import make_planner  # noqa: E402
+from jaxplan.provenance import command_line, device_name, git_commit  # noqa: E402
+
+
+def median_ms(fn: Callable[[], Any], repeats: int) -> float:
+    """Median wall-clock milliseconds of `fn()` with its result copied to the host, after a warm-up."""
+    np.asarray(jax.tree.leaves(fn())[0])
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        np.asarray(jax.tree.leaves(fn())[0])
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Times each piece and writes bench_host_step.json and .md to --out."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--env", default="hopper", choices=envs.names())
+    ap.add_argument("--dim", type=int, default=128, help="U-Net width (paper: 128)")
+    ap.add_argument("--horizon", type=int, default=100)
+    ap.add_argument("--K", type=int, default=100, help="diffusion steps")
+    ap.add_argument("--repeats", type=int, default=200, help="timed calls per piece (the plan piece: a tenth)")
+    ap.add_argument("--sample-dtype", default="float32", choices=("float32", "bfloat16"))
+    ap.add_argument("--random-obs", help="timing.py --save-random-obs file (spares an MJX rollout's compile)")
+    args = ap.parse_args(argv)
+    for flag, v in (("--dim", args.dim), ("--horizon", args.horizon), ("--K", args.K), ("--repeats", args.repeats)):
+        if v < 1:
+            ap.error(f"{flag} must be >= 1, got {v}")
+    env = envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)
+    parts_args = argparse.Namespace(random_obs=args.random_obs, diffuser=None, horizon=args.horizon, dim=args.dim,
+                                    K=args.K, fractions=[1.0], sample_dtype=args.sample_dtype)
+    sample, _, ecfg, pcfg, params, _, n_params, _ = timing.build_planner_parts(parts_args, env)
+    ea = make_planner(sample, ecfg, pcfg, delta=float("inf"))
+    dd = make_planner(sample, ecfg, pcfg.replace(method="dd"))
+    gym_env = make_gym_env(args.env, terminate_when_unhealthy=False)
+    obs0, _ = gym_env.reset(seed=0)
+    obs = np.asarray(obs0, np.float32)[None]
+    key, live = jax.random.PRNGKey(0), jnp.ones((1,), bool)
+    # A state holding a fresh plan (index 1 of H), so EA's next step needs none.
+    st = jax.jit(ea.step)(params, jax.jit(ea.init)(params, obs, key[None]), obs, live, key[None])[1]
+
+    noop = jax.jit(lambda p, s, o, k, t: (jnp.zeros((1, env.action_size)), s))
+    norm = params.ensemble_normalizer
+    ens = jax.jit(lambda p, o: predict(ecfg, p, norm.normalize(o), norm.normalize(o)))
+    ea_step = jax.jit(lambda p, s, o, k: ea.step(p, s, o, live, k[None]))
+    dd_step = jax.jit(lambda p, s, o, k: dd.step(p, s, o, live, k[None]))
+    replans = int(ea_step(params, st, obs, key)[1].replans[0])
+    if replans != int(st.replans[0]):
+        raise SystemExit("the EA step from a fresh plan replanned; the no-plan timing would be wrong")
+
+    def gym_step():
+        gym_env.step(np.zeros(env.action_size))
+        return np.zeros(1)
+
+    r, plan_repeats = args.repeats, max(1, args.repeats // 10)
+    pieces = {
+        "dispatch": median_ms(lambda: noop(params, st, obs, key, np.int32(3)), r),
+        "ensemble": median_ms(lambda: ens(params.ensemble, obs), r),
+        "ea_no_plan": median_ms(lambda: ea_step(params, st, obs, key), r),
+        "plan": median_ms(lambda: dd_step(params, st, obs, key), plan_repeats),
+        "gym": median_ms(gym_step, r),
+    }
+    result = {"env": args.env, "device": device_name(), "unet_params": n_params, "sample_dtype": args.sample_dtype,
+              "K": args.K, "median_ms": pieces, "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+              "git_commit": git_commit(), "command": command_line()}
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "bench_host_step.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    lines = [f"{args.env} B = 1 on {result['device']}, U-Net {n_params:,} params (K = {args.K}, {args.sample_dtype}).", "",
+             "| piece of one host-env step | median ms |", "|---|---|"]
+    lines += [f"| {k} | {v:.3f} |" for k, v in pieces.items()]
+    md = "\n".join(lines) + "\n"
+    with open(os.path.join(args.out, "bench_host_step.md"), "w") as f:
+        f.write(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
