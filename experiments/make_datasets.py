@@ -2,8 +2,9 @@
 
   python experiments/make_datasets.py --env hopper --dataset medium --out hopper-medium.hdf5
 
---steps sets the size (default 1M; each half of medium-expert; a cap for medium-replay,
-whose default is what training spent until the medium snapshot); --episodes N instead asks
+--steps sets the size (default 1M; each half of medium-expert; for medium-replay, whose default
+is what training spent until the medium snapshot, a smaller size shrinks every snapshot's slice in
+proportion); --episodes N instead asks
 for N whole 1000-step episodes' worth of steps (N x 1000). The same --seed gives the same file.
 """
 

@@ -106,10 +106,15 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     import sys
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import timing
+    import numpy as np
     out = tmp_path / "t"
+    # The random-weight normalisers' data from a file (as the device scripts do): spares the MJX
+    # rollout's compile (~50 s of this test on the CPU).
+    ro = tmp_path / "random_obs.npy"
+    np.save(ro, np.random.default_rng(0).normal(size=(10, 4, 11)).astype(np.float32))
     assert timing.main(["--dim", "8", "--K", "3", "--horizon", "8", "--episode-steps", "20", "--chunk", "10",
                         "--table-steps", "10", "--parts", "ea_episode,ea_host", "--episode-timing", "whole",
-                        "--delta", "1e9", "--out", str(out)]) == 0
+                        "--delta", "1e9", "--random-obs", str(ro), "--out", str(out)]) == 0
     rows = json.loads((out / "episode_timing.json").read_text())
     assert {r["sample_dtype"] for r in rows} == {"float32"}  # bf16 sampling: test_diffusion (bf16 is slow on CPU)
     # no Figure 3 pieces, so no second compile; then the same episode rule on the host's MuJoCo C

@@ -105,6 +105,17 @@ def test_replay_follows_snapshot_budgets(policy_dir, chunk_cache):
     assert data.metadata["dataset"] == "medium-replay"
 
 
+def test_smaller_replay_takes_every_snapshot_in_proportion(policy_dir, chunk_cache):
+    # 50 of the schedule's 60 + 40 steps: 30 from the first snapshot, 20 from the second (a plain
+    # cap took the first 50 of the first snapshot's slice and none of the later one's).
+    cfg = generate.GenerateConfig(steps=50, batch_episodes=2, episode_length=T)
+    data = generate.make_dataset("hopper", "medium-replay", cfg, policy_dir=policy_dir, chunk_cache=chunk_cache)
+    assert len(data) == 50
+    assert data.metadata["policy"].startswith("2 snapshots")
+    assert data.timeouts[29] or data.terminals[29]  # the first slice ends after 30 steps
+    _check_layout(data, "hopper", cuts=(30,))
+
+
 def test_missing_policy_is_a_clear_error(policy_dir):
     with pytest.raises(FileNotFoundError, match="no committed hopper expert"):
         generate.make_dataset("hopper", "expert", generate.GenerateConfig(steps=T, episode_length=T), policy_dir=policy_dir)

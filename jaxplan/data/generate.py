@@ -250,17 +250,21 @@ def _replay_part(env, env_name: str, key, config: GenerateConfig, policy_dir: Pa
     if not snaps:
         raise FileNotFoundError(f"the {env_name} medium entry lists no replay_snapshots")
     parts = []
-    budget = config.steps  # a cap, so --steps can shrink the replay set for tests
+    # Fewer steps than the schedule holds shrink every slice in proportion (rounded so the slices
+    # sum to config.steps), keeping the replay's mix of early and late policies; a plain cap kept
+    # only the earliest snapshots (hopper at 50,000 of 479,232 steps: normalized 1.1).
+    sizes = [int(snap["steps_until_next"]) for snap in snaps]
+    scale = min(1.0, config.steps / max(1, sum(sizes)))
+    ends = [round(c * scale) for c in np.cumsum(sizes)]
     for k, snap in enumerate(snaps):
-        steps = min(int(snap["steps_until_next"]), budget)
+        steps = ends[k] - (ends[k - 1] if k else 0)
         if steps <= 0:
-            break
+            continue
         policy = load_policy(Path(policy_dir) / snap["file"])
         chunk_fn = cached_chunk_fn(cache, env, env_name, policy, config.episode_length)
         parts.append(collect(env, policy.act, policy.params, steps, key=jax.random.fold_in(key, k),
                              batch_episodes=config.batch_episodes, episode_length=config.episode_length,
                              chunk_fn=chunk_fn, progress=progress))
-        budget -= steps
     data = concatenate(parts)
     return dataclasses.replace(data, metadata={"policy": f"{len(parts)} snapshots of {entry['file']}'s run", "level": "medium-replay"})
 
@@ -283,7 +287,8 @@ def make_dataset(
     """Builds one D4RL-protocol dataset (`DATASETS`) for `env_name`, with a `metadata` record.
 
     `config.steps` is the size of `random`, `medium`, `expert`, of each half of
-    `medium-expert`, and a cap on `medium-replay` (whose natural size is `replay_steps`).
+    `medium-expert`; for `medium-replay` (whose natural size is `replay_steps`) a smaller size
+    is taken from every snapshot's slice in proportion.
     `chunk_cache`: a dict shared across calls reuses compiled chunks (`cached_chunk_fn`).
     """
     import jaxplan.envs as envs

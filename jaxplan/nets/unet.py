@@ -266,7 +266,8 @@ def unet_forward_flops(config: UnetConfig, batch: int = 1) -> Optional[float]:
 
         _, result = roofline.roofline(net.apply)(params, *args)
         return float(result.unfused_flops)
-    except (ImportError, AttributeError, NotImplementedError):  # an older/newer jax without it
+    except (ImportError, AttributeError, NotImplementedError, KeyError, TypeError, ValueError):
+        # an older/newer jax without it, or an op its experimental rules do not know: XLA's estimate
         cost = jax.jit(net.apply).lower(params, *args).cost_analysis()
     # Older jax returned a list with one dict per computation; newer returns the dict.
     if isinstance(cost, (list, tuple)):
