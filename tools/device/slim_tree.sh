@@ -4,14 +4,14 @@
 # pass that (session 13's first call was refused), and no device script reads those checkpoints.
 # `slim_tree.sh on` takes them out of the working tree (git sparse-checkout; git still tracks them,
 # nothing is deleted from history); `slim_tree.sh off` puts them back. Run `off` before the tests.
-# Usage: bash tools/device/slim_tree.sh on|off|size
+# Usage: bash tools/device/slim_tree.sh on [PATH ...]|off|size   (PATHs under the models folder to keep)
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 case "${1:-}" in
-  on) git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' ;;
+  on) shift; git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' "${@/#//}" ;;
   off) git sparse-checkout disable ;;
   size) ;;
-  *) echo "usage: $0 on|off|size" >&2; exit 2 ;;
+  *) echo "usage: $0 on [PATH ...]|off|size" >&2; exit 2 ;;
 esac
 # What travels without carry: tracked files present in the tree and untracked files git does not ignore.
 { git ls-files -t | awk '$1 != "S" {print substr($0, 3)}'; git ls-files --others --exclude-standard; } \

@@ -9,6 +9,12 @@
 # .hdf5 file's name without the suffix, e.g. hopper-medium) and logs.tgz (logs and each run's log.jsonl):
 # at most 8 files, so at most 7 models.
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
+# DTYPE: the diffusers' compute dtype (default float32; bfloat16 trained the paper-size U-Net 2.3x faster
+# at batch 32 on the H100 in session 13 with the loss within 2% after 80 steps, docs/benchmarks.md).
+# The 64 MiB tree limit: `bash tools/device/slim_tree.sh on` before the call (`off` after it) leaves 2.7 MiB
+# of tracked files; with the wheels (18.5 MiB) that fits three datasets (walker2d-ME, hopper-medium,
+# walker2d-medium: 24.8 MiB) but not also the hopper-ME file and its 15 MB init export (`slim_tree.sh on
+# jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack` keeps it; 70 MiB in all).
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 DEADLINE=${DEADLINE:-450}; source tools/device/clock.sh  # left, stage, the wheel preflight
@@ -25,7 +31,7 @@ for spec in $DDS; do
   [ -f "$d" ] || { echo "no dataset $d"; continue; }
   INIT=(); [ "$init" != none ] && INIT=(--init-from "$init")
   ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( TRAIN_SECONDS + 60 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
-      --workdir /tmp/dd_$n --dim ${DIM:-32} --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --max-seconds $TRAIN_SECONDS \
+      --workdir /tmp/dd_$n --dim ${DIM:-32} --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
       "${INIT[@]}" --no-progress --export "$OUT/dd_$n.msgpack" > /tmp/logs/dd_$n.log 2>&1
     echo "dd_$n rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
     cp /tmp/dd_$n/log.jsonl /tmp/logs/dd_${n}_log.jsonl 2>/dev/null ) &
