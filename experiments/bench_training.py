@@ -207,46 +207,48 @@ def main() -> None:
     nfe = nfe_per_plan(scfg)
     net = make_unet(ucfg)
     params = net.init(jax.random.key(0))
+    def rate_of(dtype: str) -> float:  # the matmul rate a dtype's convs and matmuls can reach
+        return result["matmul_flops_per_s"]["bfloat16" if dtype == "bfloat16" else "float32_default"]
+
+    def record(part: str, key: str, row: dict[str, Any]) -> None:
+        result[part][key] = row
+        print(f"{part} {key}: {json.dumps(row)}", flush=True)
+        save()
+
     result["sampling"] = {}
     for dtype in args.dtypes if "sampling" in parts else ():
         sample = jax.jit(make_sampler(mixed_precision(net.apply, dtype), make_schedule(scfg.steps), scfg))
         p_cast = cast_floating(params, jnp.dtype(dtype))  # cast once, outside the K-step scan
-        rate = result["matmul_flops_per_s"]["bfloat16" if dtype == "bfloat16" else "float32_default"]
         for b in args.sample_batches:
             obs = jnp.zeros((b, ucfg.obs_dim), jnp.float32)
             lat = float(np.median(timed(lambda: sample(p_cast, jax.random.key(1), obs, 0.9), repeats)))
             flops = None if flops_fwd is None else flops_fwd * nfe * b
-            floor = None if flops is None else flops / rate
-            result["sampling"][f"b{b}_{dtype}"] = {
+            floor = None if flops is None else flops / rate_of(dtype)
+            record("sampling", f"b{b}_{dtype}", {
                 "latency_s": lat,
                 "nfe_per_plan": nfe,
                 "flops_per_plan": flops,
                 "floor_s": floor,
                 "latency_over_floor": None if floor is None else lat / floor,
-            }
-            print(f"sampling B={b} {dtype}: {json.dumps(result['sampling'][f'b{b}_{dtype}'])}", flush=True)
-            save()
+            })
 
     result["forward"] = {}
     for dtype in args.dtypes if "forward" in parts else ():
         apply = jax.jit(mixed_precision(net.apply, dtype))
         p_cast = cast_floating(params, jnp.dtype(dtype))
-        rate = result["matmul_flops_per_s"]["bfloat16" if dtype == "bfloat16" else "float32_default"]
         for rows in args.forward_rows:
             inputs = dummy_unet_inputs(ucfg, rows)
             t0 = time.perf_counter()
-            jax.block_until_ready(apply(p_cast, *inputs))
+            jax.block_until_ready(apply(p_cast, *inputs))  # the compile, timed apart
             compile_s = time.perf_counter() - t0
             lat = float(np.median(timed(lambda: apply(p_cast, *inputs), repeats)))
             achieved = None if flops_fwd is None else flops_fwd * rows / lat
-            result["forward"][f"r{rows}_{dtype}"] = {
+            record("forward", f"r{rows}_{dtype}", {
                 "latency_s": lat,
                 "first_call_s": compile_s,
                 "flops_per_s": achieved,
-                "fraction_of_matmul_rate": None if achieved is None else achieved / rate,
-            }
-            print(f"forward rows={rows} {dtype}: {json.dumps(result['forward'][f'r{rows}_{dtype}'])}", flush=True)
-            save()
+                "fraction_of_matmul_rate": None if achieved is None else achieved / rate_of(dtype),
+            })
 
     save()
     print(markdown(result))
