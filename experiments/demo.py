@@ -130,12 +130,12 @@ def trained_table(batch: int, steps: int) -> None:
     for name, note, dl in rows:
         method = "dd" if name == "DD" else "ensemble_action"
         policy, params = planner_from_models(models, method, delta=dl)  # delta goes in params: both EA rows share one program
-        comp = float("nan")
+        comp = "shared"  # the row reuses the program compiled for the row above
         if method not in runs:  # one compiled program per method: delta is a traced param
             runs[method] = envs.make_rollout(env, policy, steps)
             t0 = time.perf_counter()
             jax.block_until_ready(runs[method](jax.random.PRNGKey(3), batch, params))  # compile (same shapes as the timed run)
-            comp = time.perf_counter() - t0
+            comp = f"{time.perf_counter() - t0:.1f}"
         t0 = time.perf_counter()
         res = jax.block_until_ready(runs[method](jax.random.PRNGKey(4), batch, params))
         dt = time.perf_counter() - t0
@@ -144,7 +144,7 @@ def trained_table(batch: int, steps: int) -> None:
         label = f"{name} ({note})" if note else name
         print(
             f"{label:36s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
-            f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:9.1f}"
+            f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:>9s}"
         )
 
 
