@@ -35,6 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import timing  # noqa: E402  (its network builder: same random-weight setup as the episode timings)
 
 import jaxplan.envs as envs  # noqa: E402
+from jaxplan.cli import positive_int  # noqa: E402
 from jaxplan.envs.host import make_gym_env  # noqa: E402
 from jaxplan.nets import predict  # noqa: E402
 from jaxplan.planners import make_planner  # noqa: E402
@@ -57,16 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True)
     ap.add_argument("--env", default="hopper", choices=envs.names())
-    ap.add_argument("--dim", type=int, default=128, help="U-Net width (paper: 128)")
-    ap.add_argument("--horizon", type=int, default=100)
-    ap.add_argument("--K", type=int, default=100, help="diffusion steps")
-    ap.add_argument("--repeats", type=int, default=200, help="timed calls per piece (the plan piece: a tenth)")
+    ap.add_argument("--dim", type=positive_int, default=128, help="U-Net width (paper: 128)")
+    ap.add_argument("--horizon", type=positive_int, default=100)
+    ap.add_argument("--K", type=positive_int, default=100, help="diffusion steps")
+    ap.add_argument("--repeats", type=positive_int, default=200, help="timed calls per piece (the plan piece: a tenth)")
     ap.add_argument("--sample-dtype", default="float32", choices=("float32", "bfloat16"))
     ap.add_argument("--random-obs", help="timing.py --save-random-obs file (spares an MJX rollout's compile)")
     args = ap.parse_args(argv)
-    for flag, v in (("--dim", args.dim), ("--horizon", args.horizon), ("--K", args.K), ("--repeats", args.repeats)):
-        if v < 1:
-            ap.error(f"{flag} must be >= 1, got {v}")
     env = envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)
     parts_args = argparse.Namespace(random_obs=args.random_obs, diffuser=None, horizon=args.horizon, dim=args.dim,
                                     K=args.K, fractions=[1.0], sample_dtype=args.sample_dtype)

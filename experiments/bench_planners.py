@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 import jaxplan.envs as envs
+from jaxplan.cli import positive_int
 from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
@@ -62,22 +63,17 @@ def time_rollout(env, policy, params, batch, steps, reps=1):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="hopper", choices=envs.names())
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 50, 1000])
-    ap.add_argument("--dim", type=int, default=128)
-    ap.add_argument("--horizon", type=int, default=100)
-    ap.add_argument("--K", type=int, default=100)
+    ap.add_argument("--batch", type=positive_int, nargs="+", default=[1, 50, 1000])
+    ap.add_argument("--dim", type=positive_int, default=128)
+    ap.add_argument("--horizon", type=positive_int, default=100)
+    ap.add_argument("--K", type=positive_int, default=100)
     ap.add_argument("--target-saved", type=float, default=0.9)
-    ap.add_argument("--dd-steps", type=int, nargs="+", default=[100, 10, 3], help="DD steps timed per batch size")
-    ap.add_argument("--ea-steps", type=int, nargs="+", default=[1000, 200, 100], help="EA steps timed per batch size")
+    ap.add_argument("--dd-steps", type=positive_int, nargs="+", default=[100, 10, 3], help="DD steps timed per batch size")
+    ap.add_argument("--ea-steps", type=positive_int, nargs="+", default=[1000, 200, 100], help="EA steps timed per batch size")
     ap.add_argument("--fractions", type=float, nargs="+", default=[1 / 16, 1 / 8, 1 / 4, 1.0])
     ap.add_argument("--delta", type=float, default=None, help="skip calibration and use this threshold")
     ap.add_argument("--out", default="out/bench_planners")
     args = ap.parse_args()
-    sizes = {"--batch": args.batch, "--dim": [args.dim], "--horizon": [args.horizon], "--K": [args.K],
-             "--dd-steps": args.dd_steps, "--ea-steps": args.ea_steps}
-    for flag, values in sizes.items():
-        if any(v < 1 for v in values):
-            ap.error(f"{flag} must be >= 1, got {values}")
     if min(len(args.dd_steps), len(args.ea_steps)) < len(args.batch):
         ap.error(f"--dd-steps and --ea-steps need a value for each of the {len(args.batch)} --batch sizes")
     os.makedirs(args.out, exist_ok=True)

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxplan.cli import positive_int
 from jaxplan.data import Dataset, fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.nets import count_params, dummy_unet_inputs, make_unet, unet_forward_flops
@@ -117,23 +118,17 @@ def main() -> None:
     p.add_argument("--smoke", action="store_true", help="tiny sizes for a CPU check")
     p.add_argument("--env", default="hopper")
     p.add_argument("--dataset", help="D4RL .hdf5 file instead of synthetic data")
-    p.add_argument("--dim", type=int, default=None, help="U-Net dim (default 128; 8 with --smoke)")
-    p.add_argument("--steps-per-call", type=int, default=None)
-    p.add_argument("--calls", type=int, default=None)
+    p.add_argument("--dim", type=positive_int, default=None, help="U-Net dim (default 128; 8 with --smoke)")
+    p.add_argument("--steps-per-call", type=positive_int, default=None)
+    p.add_argument("--calls", type=positive_int, default=None)
     p.add_argument("--parts", default="diffusion,ensemble,sampling,forward",
                    help="comma list of diffusion, ensemble, sampling, forward")
-    p.add_argument("--batches", type=int, nargs="+", default=[32, 256], help="diffusion training batch sizes")
+    p.add_argument("--batches", type=positive_int, nargs="+", default=[32, 256], help="diffusion training batch sizes")
     p.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=DTYPES)
-    p.add_argument("--sample-batches", type=int, nargs="+", default=[1, 100], help="plan-sampling batch sizes")
-    p.add_argument("--forward-rows", type=int, nargs="+", default=[2, 20, 100, 200, 400, 2000],
+    p.add_argument("--sample-batches", type=positive_int, nargs="+", default=[1, 100], help="plan-sampling batch sizes")
+    p.add_argument("--forward-rows", type=positive_int, nargs="+", default=[2, 20, 100, 200, 400, 2000],
                    help="rows per timed U-Net forward (a guided plan step of B episodes has 2B rows)")
     args = p.parse_args()
-    sizes = {"--batches": args.batches, "--sample-batches": args.sample_batches, "--forward-rows": args.forward_rows,
-             **{f: [v] for f, v in (("--dim", args.dim), ("--steps-per-call", args.steps_per_call), ("--calls", args.calls))
-                if v is not None}}
-    for flag, values in sizes.items():
-        if any(v < 1 for v in values):
-            p.error(f"{flag} must be >= 1, got {values}")
     parts = set(args.parts.split(","))
     known = {"diffusion", "ensemble", "sampling", "forward"}
     if parts - known:

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
+from jaxplan.cli import non_negative_int, positive_int
 from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
@@ -162,26 +163,26 @@ def main(argv=None) -> int:
     ap.add_argument("--diffuser", help="trained diffuser (workdir or export); random weights without it")
     ap.add_argument("--ensemble", help="trained ensemble; needed with --diffuser")
     ap.add_argument("--dt", help="trained Decision Transformer; random weights without it")
-    ap.add_argument("--dim", type=int, default=128, help="U-Net width for random weights (paper: 128)")
-    ap.add_argument("--horizon", type=int, default=100)
-    ap.add_argument("--K", type=int, default=100, help="diffusion steps for random weights")
+    ap.add_argument("--dim", type=positive_int, default=128, help="U-Net width for random weights (paper: 128)")
+    ap.add_argument("--horizon", type=positive_int, default=100)
+    ap.add_argument("--K", type=positive_int, default=100, help="diffusion steps for random weights")
     ap.add_argument("--delta", type=float, default=None, help="EA threshold; calibrated when absent")
     ap.add_argument("--target-saved", type=float, default=0.9)
     ap.add_argument("--fractions", type=float, nargs="+", default=[1 / 16, 1 / 8, 1 / 4, 1.0])
-    ap.add_argument("--table-steps", type=int, default=100, help="Table II: steps timed per method")
-    ap.add_argument("--episode-steps", type=int, default=1000)
-    ap.add_argument("--dd-episode-steps", type=int, default=None, help="DD's episode length (default --episode-steps)")
-    ap.add_argument("--chunk", type=int, default=20, help="steps per timed piece (Figure 3)")
+    ap.add_argument("--table-steps", type=positive_int, default=100, help="Table II: steps timed per method")
+    ap.add_argument("--episode-steps", type=positive_int, default=1000)
+    ap.add_argument("--dd-episode-steps", type=positive_int, default=None, help="DD's episode length (default --episode-steps)")
+    ap.add_argument("--chunk", type=positive_int, default=20, help="steps per timed piece (Figure 3)")
     ap.add_argument("--episode-timing", default="both", choices=("both", "pieces", "whole"),
                     help="episodes run in --chunk pieces (Figure 3, Table II), as one call, or both (one call for EA only); "
                          "each way is one more compile")
-    ap.add_argument("--batch", type=int, nargs="*", default=[50, 1000])
-    ap.add_argument("--batched-steps", type=int, nargs="*", default=None, help="steps timed per --batch (default 20)")
+    ap.add_argument("--batch", type=positive_int, nargs="*", default=[50, 1000])
+    ap.add_argument("--batched-steps", type=positive_int, nargs="*", default=None, help="steps timed per --batch (default 20)")
     ap.add_argument("--parts", default="ea_episode,dd_episode,batched,dt",
                     help="what to measure, in this order: comma list of ea_episode, dd_episode, batched, dt, ea_host, dd_host")
     ap.add_argument("--no-termination", action="store_true")
     ap.add_argument("--unroll-ls", action="store_true", help="env with LocomotionConfig.unroll_line_search=True")
-    ap.add_argument("--fixed-newton", type=int, default=0, help="env with LocomotionConfig.fixed_newton_iterations (0: MJX's while_loop)")
+    ap.add_argument("--fixed-newton", type=non_negative_int, default=0, help="env with LocomotionConfig.fixed_newton_iterations (0: MJX's while_loop)")
     ap.add_argument("--random-obs", help=".npy of random-action observations [T, B, obs_dim] for the random-weight normalisers "
                                          "(default: a 50-step MJX rollout of 32 episodes, compiled here)")
     ap.add_argument("--save-random-obs", help="write that rollout's observations to this .npy and exit")
@@ -196,19 +197,11 @@ def main(argv=None) -> int:
     known = ("ea_episode", "dd_episode", "batched", "dt", "ea_host", "dd_host")
     if set(parts) - set(known):
         ap.error(f"unknown --parts {sorted(set(parts) - set(known))}; valid: {list(known)}")
-    positive = {"--batch": args.batch, "--batched-steps": args.batched_steps or [], "--episode-steps": [args.episode_steps],
-                "--table-steps": [args.table_steps], "--chunk": [args.chunk], "--dim": [args.dim], "--K": [args.K],
-                "--horizon": [args.horizon], "--dd-episode-steps": [] if args.dd_episode_steps is None else [args.dd_episode_steps]}
-    for flag, values in positive.items():
-        if any(v < 1 for v in values):
-            ap.error(f"{flag} must be >= 1, got {values}")
     if any(n % args.chunk for n in (args.episode_steps, args.table_steps, args.dd_episode_steps or args.chunk)):
         ap.error("--episode-steps, --dd-episode-steps and --table-steps must be multiples of --chunk")
     batched_steps = args.batched_steps or [20] * len(args.batch)
     if len(batched_steps) != len(args.batch):
         ap.error("--batched-steps needs one value per --batch")
-    if args.fixed_newton < 0:
-        ap.error(f"--fixed-newton must be >= 0 (0: MJX's while_loop), got {args.fixed_newton}")
     if args.save_random_obs:
         np.save(args.save_random_obs, random_obs(envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)))
         print(f"wrote {args.save_random_obs}")

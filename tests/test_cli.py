@@ -82,10 +82,11 @@ def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["--batch", "0"], "--batch must be >= 1"),
-    (["--chunk", "0"], "--chunk must be >= 1"),
-    (["--batch", "5", "--batched-steps", "0"], "--batched-steps must be >= 1"),
-    (["--fixed-newton", "-1"], "--fixed-newton must be >= 0"),
+    (["--batch", "0"], "argument --batch: must be >= 1, got 0"),
+    (["--chunk", "0"], "argument --chunk: must be >= 1, got 0"),
+    (["--batch", "5", "--batched-steps", "0"], "argument --batched-steps: must be >= 1, got 0"),
+    (["--fixed-newton", "-1"], "argument --fixed-newton: must be >= 0, got -1"),
+    (["--dim", "2.5"], "argument --dim: must be an integer, got '2.5'"),
     (["--parts", "batched,nope"], "unknown --parts"),
 ])
 def test_timing_rejects_bad_flags_before_building_anything(argv, match, capsys, tmp_path):
@@ -127,3 +128,12 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     # delta so high that only a plan running out replans: the first plan, then one per horizon of 8 steps
     assert row["replans"] == 3 and row["seconds"] > 0
     assert json.loads((out / "table2.json").read_text()) == []
+
+
+def test_bounded_int_types():
+    import argparse
+    from jaxplan.cli import non_negative_int, positive_int
+    assert positive_int("3") == 3 and non_negative_int("0") == 0
+    for parse, bad in ((positive_int, "0"), (positive_int, "-2"), (non_negative_int, "-1"), (positive_int, "x")):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse(bad)
