@@ -185,7 +185,9 @@ def test_guidance_zero_equals_unconditional(setup, samplers):
     rng = jax.random.key(7)
     w0 = samplers["w0"](params, rng, obs, 5.0)
     unc = samplers["uncond"](params, rng, obs, 5.0)
-    np.testing.assert_allclose(w0, unc, atol=1e-5)
+    # w = 0 runs the denoiser on 2 rows (conditional + unconditional), the unconditional sampler on 1:
+    # XLA's CPU kernels may round differently per row count (1.5e-5 on an AMD EPYC), hence 1e-4.
+    np.testing.assert_allclose(w0, unc, atol=1e-4)
     # Not vacuous: the guided (w = 1.2) plan from the same noise differs.
     guided = samplers["guided"](params, rng, jnp.concatenate([obs, obs, obs]), 5.0)
     assert not np.allclose(guided[:1], unc, atol=1e-3)

@@ -91,9 +91,13 @@ def test_thresholds_order_replanning(runs):
 
 def test_compaction_equals_full_batch(runs):
     a, b = runs["ea"], runs["ea_compact"]
-    np.testing.assert_allclose(a.trajectory["actions"], b.trajectory["actions"], atol=1e-5)
+    # Same decisions exactly. Values up to rounding: a chunk samples its episodes in a smaller batch,
+    # which XLA's CPU kernels may round differently (1e-5 on an AMD EPYC), and the closed loop grows
+    # that (1.4e-3 by step 9 there); an episode's plan scattered to the wrong slot would differ by O(1).
     np.testing.assert_array_equal(a.policy_state.replans, b.policy_state.replans)
-    np.testing.assert_allclose(a.policy_state.plan, b.policy_state.plan, atol=1e-5)
+    np.testing.assert_allclose(a.trajectory["actions"][:1], b.trajectory["actions"][:1], atol=1e-4)  # first plans
+    np.testing.assert_allclose(a.trajectory["actions"], b.trajectory["actions"], atol=1e-2)
+    np.testing.assert_allclose(a.policy_state.plan, b.policy_state.plan, atol=1e-2)
     # Smaller chunks sampled fewer rows in total.
     assert int(b.policy_state.sampler_rows) < int(a.policy_state.sampler_rows)
     assert int(b.policy_state.sampler_rows) >= int(np.sum(b.policy_state.replans))
