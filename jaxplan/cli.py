@@ -15,7 +15,6 @@ def _bounded_int(lowest: int):
             raise argparse.ArgumentTypeError(f"must be >= {lowest}, got {value}")
         return value
 
-    parse.__name__ = f"int>={lowest}"  # argparse names the type in some messages
     return parse
 
 

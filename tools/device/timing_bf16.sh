@@ -15,23 +15,20 @@ set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 DEADLINE=${DEADLINE:-540}; source tools/device/clock.sh  # left, stage, the wheel preflight
 RO="--random-obs .data/random_obs_hopper.npy"
-bhs() {  # bench_host_step DTYPE CAP
-  stage $2 python3 experiments/bench_host_step.py --sample-dtype $1 $RO --out /tmp/bhs_$1 > /tmp/logs/bhs_$1.log 2>&1
-  echo "bench_host_step $1 rc=$?"; cp /tmp/bhs_$1/bench_host_step.json "$OUT"/bench_host_step_$1.json 2>/dev/null
+# run NAME CAP DIR JSON OUTFILE ARGS...: one stage, `python3 ARGS --out DIR` cut to CAP s, its log in
+# /tmp/logs/NAME.log, then DIR/JSON copied to $OUT/OUTFILE.
+run() {
+  local name=$1 cap=$2 dir=$3 json=$4 outfile=$5; shift 5
+  stage "$cap" python3 "$@" --out "$dir" > /tmp/logs/$name.log 2>&1
+  echo "$name rc=$?"; cp "$dir/$json" "$OUT/$outfile" 2>/dev/null
 }
 common="experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 $RO"
-# Stages in order of what issue 5 needs most (a short DEADLINE drops the last ones): the B = 1000 ratio
-# in bfloat16, then the B = 1 step taken apart, the bf16 host episodes, B = 50, float32 B = 1000.
-stage 240 python3 $common --unroll-ls --sample-dtype bfloat16 --parts batched --batch 1000 --batched-steps 5 --out /tmp/b_bf16 > /tmp/logs/batched_bf16.log 2>&1
-echo "batched bf16 B=1000 rc=$?"; cp /tmp/b_bf16/batched_timing.json "$OUT"/batched_timing_bf16.json 2>/dev/null
-bhs float32 90
-stage 120 python3 $common --sample-dtype bfloat16 --parts ea_host,dd_host --dd-episode-steps 300 --out /tmp/th_bf16 > /tmp/logs/host_bf16.log 2>&1
-echo "host episodes bf16 rc=$?"; cp /tmp/th_bf16/episode_timing.json "$OUT"/episode_timing_bf16.json 2>/dev/null
-bhs bfloat16 90
-stage 200 python3 $common --unroll-ls --sample-dtype bfloat16 --parts batched --batch 50 --batched-steps 10 --out /tmp/b50_bf16 > /tmp/logs/batched50_bf16.log 2>&1
-echo "batched bf16 B=50 rc=$?"; cp /tmp/b50_bf16/batched_timing.json "$OUT"/batched_timing_bf16_b50.json 2>/dev/null
-stage 250 python3 $common --unroll-ls --parts batched --batch 1000 --batched-steps 10 --out /tmp/b_f32 > /tmp/logs/batched_f32.log 2>&1
-echo "batched f32 rc=$?"; cp /tmp/b_f32/batched_timing.json "$OUT"/batched_timing_f32.json 2>/dev/null
+run batched_bf16 240 /tmp/b_bf16 batched_timing.json batched_timing_bf16.json $common --unroll-ls --sample-dtype bfloat16 --parts batched --batch 1000 --batched-steps 5
+run bhs_float32 90 /tmp/bhs_float32 bench_host_step.json bench_host_step_float32.json experiments/bench_host_step.py --sample-dtype float32 $RO
+run host_bf16 120 /tmp/th_bf16 episode_timing.json episode_timing_bf16.json $common --sample-dtype bfloat16 --parts ea_host,dd_host --dd-episode-steps 300
+run bhs_bfloat16 90 /tmp/bhs_bfloat16 bench_host_step.json bench_host_step_bfloat16.json experiments/bench_host_step.py --sample-dtype bfloat16 $RO
+run batched50_bf16 200 /tmp/b50_bf16 batched_timing.json batched_timing_bf16_b50.json $common --unroll-ls --sample-dtype bfloat16 --parts batched --batch 50 --batched-steps 10
+run batched_f32 250 /tmp/b_f32 batched_timing.json batched_timing_f32.json $common --unroll-ls --parts batched --batch 1000 --batched-steps 10
 cp -r /tmp/bhs_* /tmp/th_bf16 /tmp/b_bf16 /tmp/b50_bf16 /tmp/b_f32 /tmp/logs/ 2>/dev/null
 tar czf "$OUT/logs.tgz" -C /tmp logs
 cat /tmp/bhs_*/bench_host_step.md 2>/dev/null; cat /tmp/th_bf16/timing.md /tmp/b_bf16/timing.md /tmp/b50_bf16/timing.md /tmp/b_f32/timing.md 2>/dev/null
