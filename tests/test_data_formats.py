@@ -134,18 +134,28 @@ def test_load_d4rl_reads_layout(tmp_path):
     assert d.metadata["policy/nonlinearity"] == "relu" and d.metadata["seed"] == 3
 
 
+def test_save_d4rl_rejects_unknown_compression(tmp_path):
+    src = tmp_path / "a.hdf5"
+    _write_d4rl(src)
+    with pytest.raises(DatasetError, match="compression"):
+        save_d4rl(load_d4rl(src), tmp_path / "b.hdf5", compression="lzf")
+
+
 def test_load_d4rl_without_next_observations(tmp_path):
     path = tmp_path / "old.hdf5"
     _write_d4rl(path, drop="next_observations")
     assert load_d4rl(path).next_observations is None
 
 
-def test_d4rl_round_trip_exact(tmp_path):
+@pytest.mark.parametrize("compression", [None, "gzip"])
+def test_d4rl_round_trip_exact(tmp_path, compression):
     src = tmp_path / "a.hdf5"
     _write_d4rl(src)
     d = load_d4rl(src)
     out = tmp_path / "b.hdf5"
-    save_d4rl(d, out)
+    save_d4rl(d, out, compression=compression)
+    with h5py.File(out) as f:
+        assert f["observations"].compression == compression
     r = load_d4rl(out)
     for key in ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations"):
         x, y = getattr(d, key), getattr(r, key)

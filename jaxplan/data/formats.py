@@ -167,15 +167,26 @@ def load_d4rl(path: str | os.PathLike, obs_dim: int | None = None, action_dim: i
     return dataset.validate(obs_dim=obs_dim, action_dim=action_dim, source=source)
 
 
-def save_d4rl(dataset: Dataset, path: str | os.PathLike) -> None:
-    """Writes ``dataset`` in D4RL's layout (plus a ``metadata`` group); load_d4rl reads it back exactly."""
+def save_d4rl(dataset: Dataset, path: str | os.PathLike, compression: str | None = None) -> None:
+    """Writes ``dataset`` in D4RL's layout (plus a ``metadata`` group); load_d4rl reads it back exactly.
+
+    Args:
+      dataset: what to write.
+      path: the .hdf5 file (overwritten).
+      compression: None (D4RL's own files) or ``"gzip"``: the per-step arrays are written
+        gzip-compressed with HDF5's byte shuffle (any h5py reads them; a jaxplan dataset
+        shrinks to about half).
+    """
     source = str(path)
+    if compression not in (None, "gzip"):
+        raise DatasetError(f"{source}: compression must be None or 'gzip', got {compression!r}")
     dataset.validate(source=source)
+    packed = {} if compression is None else {"compression": "gzip", "compression_opts": 4, "shuffle": True}
     with _open(path, "w", source) as f:
         for key in D4RL_REQUIRED_KEYS:
-            f.create_dataset(key, data=getattr(dataset, key))
+            f.create_dataset(key, data=getattr(dataset, key), **packed)
         if dataset.next_observations is not None:
-            f.create_dataset("next_observations", data=dataset.next_observations)
+            f.create_dataset("next_observations", data=dataset.next_observations, **packed)
         infos = f.create_group("infos")
         for key, value in dataset.infos.items():
             _write_value(infos, key, value, source)

@@ -5,9 +5,13 @@
 #   ENSEMBLES="env:head:hdf5 ..."  inverse-dynamics ensembles, one after another in one more job, ENS_SECONDS each.
 # Datasets are carried in (make them on the CPU: `bash tools/device/prepare.sh`, or
 # `python experiments/make_datasets.py --env walker2d --dataset medium-expert --steps 30000 --out .data/walker2d-medium-expert.hdf5`).
-# $OUT gets dd_<dataset>.msgpack per diffuser, ens_<dataset>_<head>.msgpack per ensemble (<dataset>: the
-# .hdf5 file's name without the suffix, e.g. hopper-medium) and logs.tgz (logs and each run's log.jsonl):
-# at most 8 files, so at most 7 models.
+# $OUT gets dd_<dataset>.msgpack per diffuser (<dataset>: the .hdf5 file's name without the suffix, e.g.
+# hopper-medium), ens_<dataset>_<head>.msgpack per ensemble, and logs.tgz (logs and each run's log.jsonl).
+# $OUT takes 8 files: when the models and logs.tgz are more, the ensembles (5.6 MB each) travel two to a
+# tar, ensembles_<i>.tgz, the last of which also holds the logs. Every export is also copied to
+# runs/device_models/ (git-ignored), which a next call on the still-warm machine can read.
+# Datasets: `python tools/device/pack_datasets.py .data/*.hdf5 --out-dir .data/packed` packs all six
+# into ~24 MiB (gzip, no infos or next_observations).
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
 # DTYPE: the diffusers' compute dtype (default float32; bfloat16 trained the paper-size U-Net 2.3x faster
 # at batch 32 on the H100 in session 13 with the loss within 2% after 80 steps, docs/benchmarks.md).
@@ -38,15 +42,27 @@ for spec in $DDS; do
   pids+=($!)
 done
 (
+  mkdir -p /tmp/ens_out
   for spec in ${ENSEMBLES:-}; do
     IFS=: read -r e h d <<< "$spec"; n=ens_$(basename "$d" .hdf5)_${h}
     t=$(( ${ENS_SECONDS:-60} )); [ $(( $(left) - 40 )) -lt $t ] && t=$(( $(left) - 40 ))
     [ $t -lt 10 ] && { echo "$n skipped (no time)"; continue; }
     XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( t + 60 )) python3 experiments/train_ensemble.py --dataset "$d" --env "$e" \
-      --head "$h" --max-seconds $t --workdir /tmp/$n --no-progress --export "$OUT/$n.msgpack" > /tmp/logs/$n.log 2>&1
+      --head "$h" --max-seconds $t --workdir /tmp/$n --no-progress --export "/tmp/ens_out/$n.msgpack" > /tmp/logs/$n.log 2>&1
     echo "$n rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/$n.log | tail -2; cp /tmp/$n/log.jsonl /tmp/logs/$n.jsonl 2>/dev/null
   done
 ) &
 pids+=($!)
 wait "${pids[@]}"
-tar czf "$OUT/logs.tgz" -C /tmp logs; ls -la "$OUT"
+ens=(/tmp/ens_out/*.msgpack); [ -e "${ens[0]}" ] || ens=()
+mkdir -p runs/device_models; cp "$OUT"/*.msgpack "${ens[@]}" runs/device_models/ 2>/dev/null
+if [ $(( $(ls "$OUT" | wc -l) + ${#ens[@]} + 1 )) -le 8 ]; then
+  cp "${ens[@]}" "$OUT"/ 2>/dev/null; tar czf "$OUT/logs.tgz" -C /tmp logs
+else
+  i=0; while [ $(( i * 2 )) -lt ${#ens[@]} ]; do
+    pair=("${ens[@]:$(( i * 2 )):2}"); i=$(( i + 1 ))
+    extra=(); [ $(( i * 2 )) -ge ${#ens[@]} ] && extra=(-C /tmp logs)
+    tar czf "$OUT/ensembles_$i.tgz" -C /tmp/ens_out "${pair[@]##*/}" "${extra[@]}"
+  done
+fi
+ls -la "$OUT"
