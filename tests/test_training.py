@@ -327,3 +327,36 @@ def test_bfloat16_mixed_precision_changes_only_the_matmuls(ens_run, dataset):
     assert bf16.dtype == jnp.float32 and float(bf16) != float(f32)
     np.testing.assert_allclose(float(bf16), float(f32), rtol=0.05, atol=0.02)
     assert all(g.dtype == jnp.float32 for g in jax.tree.leaves(grads))
+
+
+def test_ensemble_quality_script_reports_the_error_it_measures(ens_run, dataset, tmp_path):
+    """experiments/ensemble_quality.py on a gzip file without next_observations: its error is predict's."""
+    import json
+    import pathlib
+    import sys
+
+    from jaxplan.data import load_d4rl
+    from jaxplan.nets import predict
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+    import ensemble_quality
+    path = tmp_path / "toy.hdf5"
+    save_d4rl(dataclasses.replace(dataset, next_observations=None), path, compression="gzip")
+    out = tmp_path / "q"
+    argv = ["--dataset", str(path), "--ensemble", ens_run[0], "--transitions", "30", "--noise", "0.5", "--out", str(out)]
+    assert ensemble_quality.main(argv) == 0
+    row = json.loads((out / "ensemble_quality.json").read_text())["rows"][0]
+    assert row["head"] == "nll" and row["members"] == 2
+    q = [row["u_quantiles"][k] for k in ("0.1", "0.5", "0.9", "0.99")]
+    assert 0 < q[0] <= q[1] <= q[2] <= q[3]
+    s, s_next, a = ensemble_quality.sample_pairs(load_d4rl(path), 30, 0)
+    ends = set((dataset.episode_ends - 1).tolist())  # no pair crosses an episode boundary
+    idx = [int(np.flatnonzero((dataset.observations == x).all(axis=1))[0]) for x in s]
+    assert not ends & set(idx) and np.array_equal(s_next, dataset.observations[np.array(idx) + 1])
+    config, params, normalizer = load_ensemble(ens_run[0])
+    a_hat, _ = predict(config.ensemble_config, params, normalizer.normalize(s), normalizer.normalize(s_next))
+    assert row["action_error_mean"] == pytest.approx(float(np.abs(np.asarray(a_hat) - a).mean()), rel=1e-5)
+    assert (out / "ensemble_quality.png").stat().st_size > 0
+    with pytest.raises(SystemExit, match=f"obs {OBS} / action {ACT}"):
+        bad = tmp_path / "bad.hdf5"
+        save_d4rl(toy_dataset(obs_dim=OBS + 1), bad)
+        ensemble_quality.main(["--dataset", str(bad), "--ensemble", ens_run[0], "--out", str(out)])

@@ -242,7 +242,7 @@ def load_model(
         _expect_kind(meta, kind, path)
         return from_dict(meta["config"]), params, normalizer
     if not os.path.exists(path):
-        raise FileNotFoundError(f"{path}: no such file or directory (a {kind} is loaded from an exported file "
+        raise FileNotFoundError(f"{path}: no such file or directory ({'an' if kind[0] in 'aeiou' else 'a'} {kind} is loaded from an exported file "
                                 "or from a training workdir)")
     ckpt = Checkpointer(path, max_to_keep=None, create=False)
     try:
