@@ -133,6 +133,8 @@ def main(argv=None) -> int:
     head = models.ensemble_config.ensemble_config.head
     deltas = np.concatenate([[0.0], grid, [np.inf]])
     v, r = args.validation_episodes, args.episodes
+    print(f"{args.env} {args.dataset_name}: {len(deltas)} thresholds x ({v} validation + {r} reported) episodes, "
+          f"{args.steps} steps, as one jitted call (compile, then the whole rollout; no progress inside it)", flush=True)
     t0 = time.perf_counter()
     out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed)
     wall = time.perf_counter() - t0
