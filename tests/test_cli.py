@@ -137,3 +137,28 @@ def test_bounded_int_types():
     for parse, bad in ((positive_int, "0"), (positive_int, "-2"), (non_negative_int, "-1"), (positive_int, "x")):
         with pytest.raises(argparse.ArgumentTypeError):
             parse(bad)
+
+
+def test_evaluate_grid_chooses_on_validation_episodes_only():
+    """evaluate_grid.py: EA's delta by validation return, ea_calibrated's by validation saved NFE; reported columns unused."""
+    import pathlib
+    import sys
+    import numpy as np
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+    import evaluate_grid
+    deltas = np.array([0.0, 0.1, 0.2, 0.5, np.inf])  # DD, three thresholds, Static
+    v, r = 2, 3
+    score = np.zeros((5, v + r))
+    score[:, :v] = [[50, 50], [48, 48], [46, 46], [30, 30], [5, 5]]  # validation: 0.2 is the last within 5 of DD
+    score[:, v:] = [[50] * 3, [10] * 3, [10] * 3, [60] * 3, [5] * 3]  # reported: would favour 0.5
+    steps = np.full((5, v + r), 10)
+    replans = np.zeros((5, v + r), int)
+    replans[:, :v] = [[10, 10], [6, 6], [2, 2], [1, 1], [1, 1]]  # validation saved: 0, .4, .8, .9, .9
+    replans[:, v:] = [[10] * 3, [1] * 3, [1] * 3, [1] * 3, [1] * 3]
+    out = {"score": score, "replans": replans, "steps": steps}
+    val = [evaluate_grid.summarize(out, i, slice(0, v)) for i in range(5)]
+    rep = [evaluate_grid.summarize(out, i, slice(v, v + r)) for i in range(5)]
+    assert val[2]["saved_nfe"] == pytest.approx(0.8) and rep[0]["episodes"] == 3 and rep[0]["return_se"] == 0.0
+    assert evaluate_grid.choose(deltas, val, tolerance=5.0, target_saved=0.85) == (2, 3)
+    assert evaluate_grid.choose(deltas, val, tolerance=25.0, target_saved=0.95) == (3, 3)  # no value reaches 95%: the largest
+    assert evaluate_grid.choose(deltas, val, tolerance=0.0, target_saved=0.3)[0] == 1  # none within 0: the smallest threshold
