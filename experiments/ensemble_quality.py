@@ -25,6 +25,7 @@ import numpy as np
 import jaxplan.envs as envs
 from jaxplan.cli import positive_int
 from jaxplan.data import load_d4rl
+from jaxplan.data.windows import raw_transitions
 from jaxplan.nets import predict
 from jaxplan.provenance import run_meta
 from jaxplan.training import load_ensemble
@@ -34,19 +35,11 @@ QUANTILES = (0.1, 0.5, 0.9, 0.99)
 
 def sample_pairs(dataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """n transitions (s, s_next, a) drawn without replacement, never across an episode boundary."""
-    if dataset.next_observations is not None:
-        idx = np.arange(len(dataset))
-        nxt_all = dataset.next_observations
-    else:
-        keep = np.ones(len(dataset), bool)
-        keep[dataset.episode_ends - 1] = False
-        idx = np.flatnonzero(keep)
-        nxt_all = None
-    if idx.size == 0:
+    s, s_next, a = raw_transitions(dataset)
+    if s.shape[0] == 0:
         raise SystemExit("the dataset has no transitions")
-    pick = np.random.default_rng(seed).choice(idx, size=min(n, idx.size), replace=False)
-    nxt = nxt_all[pick] if nxt_all is not None else dataset.observations[pick + 1]
-    return dataset.observations[pick], nxt, dataset.actions[pick]
+    pick = np.random.default_rng(seed).choice(s.shape[0], size=min(n, s.shape[0]), replace=False)
+    return s[pick], s_next[pick], a[pick]
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:

@@ -26,23 +26,19 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
 from jaxplan.cli import positive_int
 from jaxplan.planners.build import load_models, planner_from_models
-from jaxplan.planners.calibration import pick_delta_by_return
+from jaxplan.planners.calibration import grid_rollout, pick_delta_by_return
 from jaxplan.provenance import run_meta
 
 
 def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int) -> dict[str, np.ndarray]:
     """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes]."""
-    env = envs.make(env_name)
     policy, params = planner_from_models(models, "ensemble_action")
-    params = params._replace(delta=jnp.repeat(jnp.asarray(deltas, jnp.float32), episodes))
-    run = envs.make_rollout(env, policy, steps)
-    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), len(deltas) * episodes, params, repeats=len(deltas)))
+    res = jax.block_until_ready(grid_rollout(envs.make(env_name), policy, params, deltas, episodes, steps, seed))
     shape = (len(deltas), episodes)
     ps = res.policy_state
     return {

@@ -204,6 +204,16 @@ def sample_windows(window_data: WindowData, rng: jax.Array, batch_size: int) -> 
     return gather_windows(window_data, index)
 
 
+def raw_transitions(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s_t, s_{t+1}, a_t) as host arrays, never across an episode boundary (see ``transition_arrays``)."""
+    if dataset.next_observations is not None:
+        return dataset.observations, dataset.next_observations, dataset.actions
+    keep = np.ones(len(dataset), bool)
+    keep[dataset.episode_ends - 1] = False
+    idx = np.flatnonzero(keep)
+    return dataset.observations[idx], dataset.observations[idx + 1], dataset.actions[idx]
+
+
 def transition_arrays(
     dataset: Dataset, normalizer: Normalizer, action_normalizer: Normalizer | None = None
 ) -> Transitions:
@@ -223,13 +233,7 @@ def transition_arrays(
     """
     if normalizer.dim != dataset.obs_dim:
         raise ValueError(f"normalizer has {normalizer.dim} dims, observations have {dataset.obs_dim}")
-    if dataset.next_observations is not None:
-        obs, nxt, act = dataset.observations, dataset.next_observations, dataset.actions
-    else:
-        keep = np.ones(len(dataset), bool)
-        keep[dataset.episode_ends - 1] = False
-        idx = np.flatnonzero(keep)
-        obs, nxt, act = dataset.observations[idx], dataset.observations[idx + 1], dataset.actions[idx]
+    obs, nxt, act = raw_transitions(dataset)
     if obs.shape[0] == 0:
         raise ValueError("no transitions: every episode has a single step and next_observations is absent")
     actions = jnp.asarray(act) if action_normalizer is None else action_normalizer.normalize(act)

@@ -38,18 +38,25 @@ def pick_delta(deltas: np.ndarray, saved: np.ndarray, target_saved: float) -> fl
     return float(d[lo] + w * (d[hi] - d[lo]))
 
 
-def rollout_over_grid(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """One batched rollout of the same `episodes_per_delta` episodes under every threshold of `grid`
-    (an Ensemble Action planner reading `params.delta`): raw returns and saved NFE, each (grid size, episodes)."""
+def grid_rollout(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int):
+    """The RolloutResult of the same `episodes_per_delta` episodes under every threshold of `grid`, one batch
+    (grid-major: episode j of threshold i is row i * episodes_per_delta + j)."""
     import jax
     import jax.numpy as jnp
 
     from jaxplan.envs.rollout import make_rollout
-    from jaxplan.planners.ensemble_action import saved_nfe
 
     deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
     # Every threshold runs the same episodes (initial states and keys): differences are the threshold's.
-    res = make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas), repeats=len(grid))
+    return make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas), repeats=len(grid))
+
+
+def rollout_over_grid(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """One batched rollout of the same `episodes_per_delta` episodes under every threshold of `grid`
+    (an Ensemble Action planner reading `params.delta`): raw returns and saved NFE, each (grid size, episodes)."""
+    from jaxplan.planners.ensemble_action import saved_nfe
+
+    res = grid_rollout(env, policy, params, grid, episodes_per_delta, steps, seed)
     shape = (len(grid), episodes_per_delta)
     return np.asarray(res.returns).reshape(shape), np.asarray(saved_nfe(res.policy_state)).reshape(shape)
 
