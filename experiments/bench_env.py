@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
+from jaxplan.cli import non_negative_int, positive_int
 from jaxplan.provenance import cpu_name, device_name
 
 
@@ -70,14 +71,14 @@ def bench_gymnasium(name: str, steps: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", nargs="+", default=["hopper"], choices=envs.names())
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 64, 1024, 8192])
-    ap.add_argument("--steps", type=int, default=1000, help="env steps per timed rollout")
-    ap.add_argument("--gym-steps", type=int, default=20000)
+    ap.add_argument("--batch", type=positive_int, nargs="+", default=[1, 64, 1024, 8192])
+    ap.add_argument("--steps", type=positive_int, default=1000, help="env steps per timed rollout")
+    ap.add_argument("--gym-steps", type=positive_int, default=20000)
     ap.add_argument("--out", default="out/bench_env")
-    ap.add_argument("--ls-iterations", type=int, nargs="+", default=[8],
+    ap.add_argument("--ls-iterations", type=non_negative_int, nargs="+", default=[8],
                     help="line-search caps to time (0: the XML's own, 50)")
     ap.add_argument("--unroll-ls", action="store_true", help="LocomotionConfig.unroll_line_search=True")
-    ap.add_argument("--fixed-newton", type=int, nargs="+", default=[0],
+    ap.add_argument("--fixed-newton", type=non_negative_int, nargs="+", default=[0],
                     help="LocomotionConfig.fixed_newton_iterations values to time (0: MJX's while_loop)")
     ap.add_argument("--no-gym", action="store_true", help="skip the Gymnasium CPU row")
     ap.add_argument("--tag", default="", help="suffix of the output file names")

@@ -18,25 +18,35 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 
 import jax
 import numpy as np
+import tqdm
 
 import jaxplan.envs as envs
+from jaxplan.cli import non_negative_int
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners import saved_nfe
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.provenance import run_meta
 
 
-def evaluate(env_name: str, models, method: str, delta: float, episodes: int, steps: int, seed: int) -> dict:
+def _run_with_bar(run, args: tuple, steps: int, desc: str, progress: bool):
+    """`run(*args, progress=bar.update)` under a tqdm bar of `steps` env steps, blocked until done."""
+    with tqdm.tqdm(total=steps, unit="step", desc=desc, disable=not progress, file=sys.stdout) as bar:
+        return jax.block_until_ready(run(*args, progress=bar.update))
+
+
+def evaluate(env_name: str, models, method: str, delta: float, episodes: int, steps: int, seed: int,
+             chunk_steps: int | None = None, progress: bool = False) -> dict:
     """One method over `episodes` parallel episodes: normalized return mean/SE, saved NFE, time."""
     env = envs.make(env_name)
     policy, params = planner_from_models(models, method, delta=delta)
-    run = envs.make_rollout(env, policy, steps)
+    run = envs.make_rollout(env, policy, steps, chunk_steps=chunk_steps)
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), episodes, params))
+    res = _run_with_bar(run, (jax.random.PRNGKey(seed), episodes, params), steps, method, progress)
     wall = time.perf_counter() - t0
     score = envs.normalized_score(env_name, np.asarray(res.returns))
     ps = res.policy_state
@@ -52,7 +62,8 @@ def evaluate(env_name: str, models, method: str, delta: float, episodes: int, st
     }
 
 
-def evaluate_dt(env_name: str, dt_path: str, target_return: float, episodes: int, steps: int, seed: int) -> dict:
+def evaluate_dt(env_name: str, dt_path: str, target_return: float, episodes: int, steps: int, seed: int,
+                chunk_steps: int | None = None, progress: bool = False) -> dict:
     """The Decision Transformer over `episodes` parallel episodes: normalized return mean/SE and time."""
     from jaxplan.planners.dt import DTParams, RewardInObs, make_dt_policy
     from jaxplan.training.dt import load_dt
@@ -61,9 +72,9 @@ def evaluate_dt(env_name: str, dt_path: str, target_return: float, episodes: int
     if cfg.env != env_name:
         raise SystemExit(f"--dt {dt_path} was trained for {cfg.env}, not {env_name}")
     env = RewardInObs(envs.make(env_name))
-    run = envs.make_rollout(env, make_dt_policy(cfg, target_return), steps)
+    run = envs.make_rollout(env, make_dt_policy(cfg, target_return), steps, chunk_steps=chunk_steps)
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), episodes, DTParams(model, norm)))
+    res = _run_with_bar(run, (jax.random.PRNGKey(seed), episodes, DTParams(model, norm)), steps, "dt", progress)
     wall = time.perf_counter() - t0
     score = envs.normalized_score(env_name, np.asarray(res.returns))
     lengths = np.asarray(res.lengths)
@@ -146,11 +157,15 @@ def main() -> None:
                     choices=["dd", "static", "ea_mse", "ea_nll", "ea_calibrated", "dt"])
     ap.add_argument("--dt", help="trained Decision Transformer (method dt)")
     ap.add_argument("--dt-target", type=float, default=None, help="DT's target return (default: the DT paper's high target)")
+    ap.add_argument("--chunk-steps", type=non_negative_int, default=100,
+                    help="env steps per jitted piece (the progress bar's resolution; a method stops once all its episodes ended); 0: one call")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs)")
     ap.add_argument("--out", default="out/evaluate")
     add_distributed_flags(ap)
     args = ap.parse_args()
     initialize_from_args(args)  # several hosts: before anything touches a device
     main_process = is_main_process()
+    chunk, bars = (args.chunk_steps or None), main_process and not args.no_progress
     say = print if main_process else (lambda *a, **k: None)
     os.makedirs(args.out, exist_ok=True)
     base = args.ensemble_mse or args.ensemble_nll
@@ -170,7 +185,7 @@ def main() -> None:
             from jaxplan.planners.dt import TARGET_RETURNS
 
             target = TARGET_RETURNS[args.env][0] if args.dt_target is None else args.dt_target
-            rows.append(dict(evaluate_dt(args.env, args.dt, target, args.episodes, args.steps, args.seed), dataset=args.dataset_name))
+            rows.append(dict(evaluate_dt(args.env, args.dt, target, args.episodes, args.steps, args.seed, chunk, bars), dataset=args.dataset_name))
             say(json.dumps(rows[-1]), flush=True)
             write_rows(args, meta, rows, main_process)
             continue
@@ -192,7 +207,7 @@ def main() -> None:
             say(f"{m}: delta {delta:.5g} selected on validation seeds: {json.dumps(calibration)}", flush=True)
         else:
             delta = float(delta_arg)
-        row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed)
+        row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed, chunk, bars)
         row.update(method=m, dataset=args.dataset_name, calibration=calibration)
         rows.append(row)
         say(json.dumps(row), flush=True)

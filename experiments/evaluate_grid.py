@@ -1,4 +1,4 @@
-"""Table I's rows for one dataset and one ensemble from ONE jitted rollout, delta chosen on validation episodes.
+"""Table I's rows for one dataset and one ensemble from ONE batched rollout, delta chosen on validation episodes.
 
   python experiments/evaluate_grid.py --env hopper --dataset-name medium-expert \\
       --diffuser jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack \\
@@ -13,7 +13,7 @@ EA's delta is the largest grid value whose mean return is within --tolerance of 
 'select' rule), ea_calibrated's the smallest grid value whose saved NFE reaches --target-saved.
 The rows (dd, static, ea_<head>, ea_calibrated) come from the reported episodes, in evaluate.py's
 evaluate.json schema (so make_table1.py merges them), with the whole grid beside them, a plot,
-and a printed table. One compile instead of evaluate.py's one per method and per validation run;
+and a printed table. One compiled program instead of evaluate.py's one per method and per validation run;
 the price is that the wall-clock is the whole grid's, not a method's (timing.py times methods).
 """
 
@@ -27,6 +27,7 @@ import time
 
 import jax
 import numpy as np
+import tqdm
 
 import jaxplan.envs as envs
 from jaxplan.cli import positive_int
@@ -35,10 +36,13 @@ from jaxplan.planners.calibration import grid_rollout, pick_delta_by_return
 from jaxplan.provenance import run_meta
 
 
-def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int) -> dict[str, np.ndarray]:
+def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int,
+             chunk_steps: int | None = None, progress: bool = False) -> dict[str, np.ndarray]:
     """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes]."""
     policy, params = planner_from_models(models, "ensemble_action")
-    res = jax.block_until_ready(grid_rollout(envs.make(env_name), policy, params, deltas, episodes, steps, seed))
+    with tqdm.tqdm(total=steps, unit="step", desc="rollout", disable=not progress, file=sys.stdout) as bar:
+        res = jax.block_until_ready(grid_rollout(envs.make(env_name), policy, params, deltas, episodes, steps, seed,
+                                                 chunk_steps=chunk_steps, progress=bar.update))
     shape = (len(deltas), episodes)
     ps = res.policy_state
     return {
@@ -118,6 +122,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tolerance", type=float, default=5.0, help="normalized points below DD's validation return EA may fall")
     ap.add_argument("--target-saved", type=float, default=0.9, help="ea_calibrated's saved-NFE target (on validation)")
+    ap.add_argument("--chunk-steps", type=positive_int, default=100,
+                    help="env steps per jitted piece: the progress bar's resolution; the rollout stops once every episode ended")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar (logs)")
     ap.add_argument("--out", default="out/evaluate_grid")
     args = ap.parse_args(argv)
     grid = np.unique(np.asarray(args.grid, np.float64))
@@ -130,9 +137,9 @@ def main(argv=None) -> int:
     deltas = np.concatenate([[0.0], grid, [np.inf]])
     v, r = args.validation_episodes, args.episodes
     print(f"{args.env} {args.dataset_name}: {len(deltas)} thresholds x ({v} validation + {r} reported) episodes, "
-          f"{args.steps} steps, as one jitted call (compile, then the whole rollout; no progress inside it)", flush=True)
+          f"{args.steps} steps, as one batch in jitted pieces of {args.chunk_steps} steps (the first compiles)", flush=True)
     t0 = time.perf_counter()
-    out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed)
+    out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed, args.chunk_steps, not args.no_progress)
     wall = time.perf_counter() - t0
     val = [summarize(out, i, slice(0, v)) for i in range(len(deltas))]
     rep = [summarize(out, i, slice(v, v + r)) for i in range(len(deltas))]
@@ -157,7 +164,7 @@ def main(argv=None) -> int:
         json.dump({"meta": meta, "rows": rows, "grid": grid_rows}, f, indent=1)
     title = f"{args.env} {args.dataset_name} ({head.upper()} ensemble): {v} validation + {r} reported episodes"
     plot(deltas, val, rep, {k: i for k, i in picks.items() if k not in ("dd", "static")}, os.path.join(args.out, "grid.png"), title)
-    print(f"{len(deltas)} thresholds x {v + r} episodes in one call: {wall:.0f} s incl. compile")
+    print(f"{len(deltas)} thresholds x {v + r} episodes in one batch: {wall:.0f} s incl. compile")
     print("| method | delta | return (reported) | saved NFE | validation return | validation saved |")
     print("|---|---|---|---|---|---|")
     for row in rows:

@@ -104,7 +104,9 @@ def _shard_run(devices) -> dict:
     env = PointMass(episode_length=17)
     pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (2,), minval=-1, maxval=1) * p)
     res = envs.make_rollout(env, pol, 30, keep_trajectory=True, devices=devices)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
+    chunked = envs.make_rollout(env, pol, 30, devices=devices, chunk_steps=8)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
     return {"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
+            "chunked_returns": np.asarray(chunked.returns).tolist(), "chunked_lengths": np.asarray(chunked.lengths).tolist(),
             "obs": np.asarray(res.trajectory["observations"]).tolist(),
             "shards": len(res.returns.sharding.device_set) if hasattr(res.returns, "sharding") else 1}
 
@@ -138,6 +140,9 @@ def test_sharded_rollout_equals_one_device():
     np.testing.assert_allclose(one["obs"], four["obs"], rtol=1e-5, atol=1e-4)  # same math, separately compiled
     assert len(one["returns"]) == 6  # 6 episodes on 4 devices: padded to 8, padding dropped
     assert one["lengths"] == [17] * 6  # masked after the limit
+    for run in (one, four):  # chunk_steps (pieces, stopping early) gives the one-call rollout, sharded too
+        np.testing.assert_array_equal(run["chunked_lengths"], run["lengths"])
+        np.testing.assert_allclose(run["chunked_returns"], run["returns"], rtol=1e-6)
 
 
 def test_stepper_pieces_equal_one_call_rollout():
@@ -166,6 +171,38 @@ def test_stepper_pieces_equal_one_call_rollout():
     np.testing.assert_array_equal(pieces.lengths, whole.lengths)
     np.testing.assert_array_equal(pieces.lengths, np.full(5, 9))  # the time limit stops them all
     np.testing.assert_allclose(pieces.policy_state, whole.policy_state, rtol=1e-6)
+
+
+def test_chunked_rollout_equals_one_call_and_stops_when_all_ended():
+    """chunk_steps: pieces (with a remainder piece) give the one-call result; progress sums to num_steps;
+    without a trajectory the loop stops after the piece in which the last episode ended."""
+    from toy_env import PointMass
+
+    env = PointMass(episode_length=9)
+
+    def init(params, obs, rng):
+        return jnp.zeros(obs.shape[0])
+
+    def step(params, s, obs, active, rng):
+        a = jax.vmap(lambda k: jax.random.normal(k, (2,)))(rng) - obs[:, :2]
+        return a, s + active * a[:, 0]
+
+    pol = envs.Policy(init, step)
+    whole = envs.make_rollout(env, pol, 30, keep_trajectory=True)(jax.random.PRNGKey(3), 5)
+    seen = []
+    traj_run = envs.make_rollout(env, pol, 30, keep_trajectory=True, chunk_steps=4)
+    with_traj = traj_run(jax.random.PRNGKey(3), 5, progress=seen.append)
+    assert seen == [4] * 7 + [2]  # every piece runs when the trajectory is kept: 7 x 4 + the remainder 2
+    for k in whole.trajectory:
+        np.testing.assert_allclose(with_traj.trajectory[k], whole.trajectory[k], rtol=1e-6)
+    seen.clear()
+    short = envs.make_rollout(env, pol, 30, chunk_steps=4)(jax.random.PRNGKey(3), 5, progress=seen.append)
+    assert seen == [4, 4, 4, 18]  # all ended at step 9, in the third piece; the bar still reaches 30
+    for a, b in ((short.returns, whole.returns), (short.policy_state, whole.policy_state)):
+        np.testing.assert_allclose(a, b, rtol=1e-6)
+    np.testing.assert_array_equal(short.lengths, np.full(5, 9))
+    with pytest.raises(ValueError, match="chunk_steps"):
+        envs.make_rollout(env, pol, 30, chunk_steps=0)
 
 
 def test_repeats_run_the_same_episodes_under_each_copy():

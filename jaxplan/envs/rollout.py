@@ -135,6 +135,36 @@ def _scan_rollout(env: Env, policy: Policy, num_steps: int, keep_trajectory: boo
     return run
 
 
+def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_trajectory: bool, out_sharding):
+    """`_scan_rollout` as jitted pieces of `chunk` steps: (params, env_state, keys, active, progress) -> RolloutResult."""
+    start, advance = make_stepper(env, policy, chunk, keep_trajectory)
+    start, advance = jax.jit(start), jax.jit(advance)
+    rest = num_steps % chunk
+    advance_rest = jax.jit(make_stepper(env, policy, rest, keep_trajectory)[1]) if rest else None
+    finish = jax.jit(lambda c, t: result_of(c, t), out_shardings=out_sharding)
+    any_active = jax.jit(lambda c: jnp.any(c.active), out_shardings=out_sharding)  # readable on every process
+
+    def run(params, env_state: State, keys: jax.Array, active: jax.Array, progress=None):
+        carry = start(params, env_state, keys, active)
+        pieces, done = [], 0
+        while done < num_steps:
+            n = chunk if num_steps - done >= chunk else rest
+            carry, traj = (advance if n == chunk else advance_rest)(params, carry)
+            done += n
+            if progress is not None:
+                progress(n)
+            pieces.append(traj)
+            # Nothing is left to change once every episode has ended (the trajectory, if kept, runs to the end).
+            if not keep_trajectory and not bool(any_active(carry)):
+                if progress is not None and done < num_steps:
+                    progress(num_steps - done)
+                break
+        traj = jax.tree.map(lambda *xs: jnp.concatenate(xs), *pieces) if keep_trajectory else None
+        return finish(carry, traj)
+
+    return run
+
+
 def _split_each(keys: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Split every per-episode key in two."""
     pair = jax.vmap(jax.random.split)(keys)
@@ -148,8 +178,9 @@ def make_rollout(
     *,
     keep_trajectory: bool = False,
     devices: list | None = None,
+    chunk_steps: int | None = None,
 ):
-    """Build `run(rng, batch_size, params=None, init_state=None) -> RolloutResult`.
+    """Build `run(rng, batch_size, params=None, init_state=None, repeats=1, progress=None) -> RolloutResult`.
 
     The B episodes run in one jitted `lax.scan` over `num_steps` env steps (vmapped over
     episodes). After an episode ends it is masked: no more reward, steps or state changes,
@@ -166,6 +197,13 @@ def make_rollout(
       num_steps: T, env steps to run.
       keep_trajectory: also return time-major observations, actions, rewards, active masks.
       devices: devices to shard episodes over; default `jax.devices()`.
+      chunk_steps: run the scan `chunk_steps` env steps per jitted call (`make_stepper`'s pieces,
+        the same result as one call) instead of one call of `num_steps`: `run(..., progress=f)`
+        then calls `f(n)` with the env steps each piece advanced, and, without a trajectory, the
+        rollout stops after the piece in which the last episode ended (the returns, lengths and
+        planner counters are then those of the full run; only per-episode keys inside
+        `policy_state` stop advancing). A `num_steps` that is no multiple of it compiles one more
+        piece for the remainder.
 
     `run(..., repeats=R)` makes the batch R copies of the same B / R episodes (the same initial
     states and per-episode keys, episode i + k B / R a copy of episode i): common random numbers,
@@ -173,16 +211,23 @@ def make_rollout(
     """
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
+    if chunk_steps is not None and chunk_steps < 1:
+        raise ValueError(f"chunk_steps must be >= 1 or None, got {chunk_steps}")
     devices = list(devices) if devices is not None else jax.devices()
     mesh = Mesh(np.array(devices), ("episodes",))
     batch_sharding = NamedSharding(mesh, PartitionSpec("episodes"))
     replicated = NamedSharding(mesh, PartitionSpec())
     # Across hosts the result comes back replicated, so every process can read it.
     multi_host = spans_processes(mesh)
-    body = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory), out_shardings=replicated if multi_host else None)
+    out_sharding = replicated if multi_host else None
     reset = jax.jit(jax.vmap(env.reset))
+    if chunk_steps is None:
+        body = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory), out_shardings=out_sharding)
+    else:
+        body = _chunked_rollout(env, policy, num_steps, min(chunk_steps, num_steps), keep_trajectory, out_sharding)
 
-    def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None, repeats: int = 1) -> RolloutResult:
+    def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None, repeats: int = 1,
+            progress: Callable[[int], None] | None = None) -> RolloutResult:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if repeats < 1 or batch_size % repeats:
@@ -205,7 +250,7 @@ def make_rollout(
         if n > 1:
             keys, init_state, active = put((keys, init_state, active), batch_sharding)
             params = put(params, replicated)
-        result = body(params, init_state, keys, active)
+        result = body(params, init_state, keys, active) if chunk_steps is None else body(params, init_state, keys, active, progress)
         if padded > batch_size:
             # Batch-leading leaves lose their padding; batch-level (e.g. scalar) leaves stay.
             cut = lambda x: x[:batch_size] if getattr(x, "ndim", 0) >= 1 and x.shape[0] == padded else x

@@ -38,9 +38,11 @@ def pick_delta(deltas: np.ndarray, saved: np.ndarray, target_saved: float) -> fl
     return float(d[lo] + w * (d[hi] - d[lo]))
 
 
-def grid_rollout(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int):
+def grid_rollout(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int,
+                 chunk_steps: int | None = None, progress=None):
     """The RolloutResult of the same `episodes_per_delta` episodes under every threshold of `grid`, one batch
-    (grid-major: episode j of threshold i is row i * episodes_per_delta + j)."""
+    (grid-major: episode j of threshold i is row i * episodes_per_delta + j); `chunk_steps` and `progress`
+    as `make_rollout`'s (pieces that report, and stop once every episode ended)."""
     import jax
     import jax.numpy as jnp
 
@@ -48,7 +50,8 @@ def grid_rollout(env, policy, params, grid: np.ndarray, episodes_per_delta: int,
 
     deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
     # Every threshold runs the same episodes (initial states and keys): differences are the threshold's.
-    return make_rollout(env, policy, steps)(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas), repeats=len(grid))
+    run = make_rollout(env, policy, steps, chunk_steps=chunk_steps)
+    return run(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas), repeats=len(grid), progress=progress)
 
 
 def rollout_over_grid(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

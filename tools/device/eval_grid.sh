@@ -1,6 +1,6 @@
 #!/bin/bash
 # One device call for issue 6's Table I: experiments/evaluate_grid.py (DD, Static, EA by validation return,
-# EA calibrated, one jitted rollout each) for every "env:dataset:diffuser:ensemble" in EVALS, in order,
+# EA calibrated, one batched rollout each) for every "env:dataset:diffuser:ensemble" in EVALS, in order,
 # each cut to what is left of DEADLINE. XLA's persistent compilation cache is on, so datasets of one env
 # with the same network shapes compile once. Meant for the warm machine right after train_models.sh,
 # whose exports wait in runs/device_models/ (dd_<env>-<dataset>.msgpack, ens_<env>-<dataset>_nll.msgpack);
@@ -22,7 +22,7 @@ for spec in ${EVALS:?EVALS="env:dataset:diffuser:ensemble ..."}; do
   dir=/tmp/grid/${env}-${ds}_$head
   t0=$(date +%s)
   stage "${CAP:-300}" python3 experiments/evaluate_grid.py --env "$env" --dataset-name "$ds" --diffuser "$dd" --ensemble "$ens" \
-    --grid $grid --validation-episodes ${V:-10} --episodes ${R:-50} --out "$dir" > /tmp/logs/grid_${env}-${ds}_$head.log 2>&1
+    --grid $grid --validation-episodes ${V:-10} --episodes ${R:-50} --no-progress --out "$dir" > /tmp/logs/grid_${env}-${ds}_$head.log 2>&1
   echo "$env-$ds $head rc=$? in $(( $(date +%s) - t0 )) s"
   grep -v warp /tmp/logs/grid_${env}-${ds}_$head.log | tail -7 | tee -a "$OUT/summary.md"
 done
