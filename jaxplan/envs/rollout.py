@@ -150,12 +150,13 @@ def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_
         while done < num_steps:
             n = chunk if num_steps - done >= chunk else rest
             carry, traj = (advance if n == chunk else advance_rest)(params, carry)
+            pieces.append(traj)
+            still_running = bool(any_active(carry))  # waits for the piece: progress counts steps run, not dispatched
             done += n
             if progress is not None:
                 progress(n)
-            pieces.append(traj)
             # Nothing is left to change once every episode has ended (the trajectory, if kept, runs to the end).
-            if not keep_trajectory and not bool(any_active(carry)):
+            if not keep_trajectory and not still_running:
                 if progress is not None and done < num_steps:
                     progress(num_steps - done)
                 break
@@ -199,7 +200,7 @@ def make_rollout(
       devices: devices to shard episodes over; default `jax.devices()`.
       chunk_steps: run the scan `chunk_steps` env steps per jitted call (`make_stepper`'s pieces,
         the same result as one call) instead of one call of `num_steps`: `run(..., progress=f)`
-        then calls `f(n)` with the env steps each piece advanced, and, without a trajectory, the
+        then calls `f(n)` once each piece has run (not when it is dispatched) with the env steps it advanced, and, without a trajectory, the
         rollout stops after the piece in which the last episode ended (the returns, lengths and
         planner counters are then those of the full run; only per-episode keys inside
         `policy_state` stop advancing). A `num_steps` that is no multiple of it compiles one more
