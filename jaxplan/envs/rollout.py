@@ -199,12 +199,12 @@ def make_rollout(
       keep_trajectory: also return time-major observations, actions, rewards, active masks.
       devices: devices to shard episodes over; default `jax.devices()`.
       chunk_steps: run the scan `chunk_steps` env steps per jitted call (`make_stepper`'s pieces,
-        the same result as one call) instead of one call of `num_steps`: `run(..., progress=f)`
-        then calls `f(n)` once each piece has run (not when it is dispatched) with the env steps it advanced, and, without a trajectory, the
-        rollout stops after the piece in which the last episode ended (the returns, lengths and
-        planner counters are then those of the full run; only per-episode keys inside
-        `policy_state` stop advancing). A `num_steps` that is no multiple of it compiles one more
-        piece for the remainder.
+        the same result as one call) instead of one call of `num_steps`. `run(..., progress=f)`
+        then calls `f(n)` once each piece has run (not when it is dispatched) with the env steps
+        it advanced. Without a trajectory the rollout stops after the piece in which the last
+        episode ended (returns, lengths and planner counters are those of the full run; only
+        per-episode keys inside `policy_state` stop advancing). A `num_steps` that is no multiple
+        of it compiles one more piece for the remainder.
 
     `run(..., repeats=R)` makes the batch R copies of the same B / R episodes (the same initial
     states and per-episode keys, episode i + k B / R a copy of episode i): common random numbers,
