@@ -201,6 +201,9 @@ def test_chunked_rollout_equals_one_call_and_stops_when_all_ended():
     for a, b in ((short.returns, whole.returns), (short.policy_state, whole.policy_state)):
         np.testing.assert_allclose(a, b, rtol=1e-6)
     np.testing.assert_array_equal(short.lengths, np.full(5, 9))
+    seen.clear()
+    envs.make_rollout(env, pol, 30)(jax.random.PRNGKey(3), 5, progress=seen.append)
+    assert seen == [30]  # without pieces: one report for the whole call
     with pytest.raises(ValueError, match="chunk_steps"):
         envs.make_rollout(env, pol, 30, chunk_steps=0)
 

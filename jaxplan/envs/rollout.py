@@ -201,7 +201,7 @@ def make_rollout(
       chunk_steps: run the scan `chunk_steps` env steps per jitted call (`make_stepper`'s pieces,
         the same result as one call) instead of one call of `num_steps`. `run(..., progress=f)`
         then calls `f(n)` once each piece has run (not when it is dispatched) with the env steps
-        it advanced. Without a trajectory the rollout stops after the piece in which the last
+        it advanced (without pieces, `f(num_steps)` once the call has run). Without a trajectory the rollout stops after the piece in which the last
         episode ended (returns, lengths and planner counters are those of the full run; only
         per-episode keys inside `policy_state` stop advancing). A `num_steps` that is no multiple
         of it compiles one more piece for the remainder.
@@ -223,7 +223,14 @@ def make_rollout(
     out_sharding = replicated if multi_host else None
     reset = jax.jit(jax.vmap(env.reset))
     if chunk_steps is None:
-        body = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory), out_shardings=out_sharding)
+        one_call = jax.jit(_scan_rollout(env, policy, num_steps, keep_trajectory), out_shardings=out_sharding)
+
+        def body(params, env_state, keys, active, progress=None):
+            result = one_call(params, env_state, keys, active)
+            if progress is not None:  # one report, once the whole call has run
+                jax.block_until_ready(result)
+                progress(num_steps)
+            return result
     else:
         body = _chunked_rollout(env, policy, num_steps, min(chunk_steps, num_steps), keep_trajectory, out_sharding)
 
@@ -251,7 +258,7 @@ def make_rollout(
         if n > 1:
             keys, init_state, active = put((keys, init_state, active), batch_sharding)
             params = put(params, replicated)
-        result = body(params, init_state, keys, active) if chunk_steps is None else body(params, init_state, keys, active, progress)
+        result = body(params, init_state, keys, active, progress)
         if padded > batch_size:
             # Batch-leading leaves lose their padding; batch-level (e.g. scalar) leaves stay.
             cut = lambda x: x[:batch_size] if getattr(x, "ndim", 0) >= 1 and x.shape[0] == padded else x
