@@ -18,25 +18,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 
 import jax
 import numpy as np
-import tqdm
 
 import jaxplan.envs as envs
-from jaxplan.cli import non_negative_int
+from jaxplan.cli import non_negative_int, run_with_bar
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners import saved_nfe
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.provenance import run_meta
-
-
-def _run_with_bar(run, args: tuple, steps: int, desc: str, progress: bool):
-    """`run(*args, progress=bar.update)` under a tqdm bar of `steps` env steps, blocked until done."""
-    with tqdm.tqdm(total=steps, unit="step", desc=desc, disable=not progress, file=sys.stdout) as bar:
-        return jax.block_until_ready(run(*args, progress=bar.update))
 
 
 def evaluate(env_name: str, models, method: str, delta: float, episodes: int, steps: int, seed: int,
@@ -46,7 +38,7 @@ def evaluate(env_name: str, models, method: str, delta: float, episodes: int, st
     policy, params = planner_from_models(models, method, delta=delta)
     run = envs.make_rollout(env, policy, steps, chunk_steps=chunk_steps)
     t0 = time.perf_counter()
-    res = _run_with_bar(run, (jax.random.PRNGKey(seed), episodes, params), steps, method, progress)
+    res = run_with_bar(run, (jax.random.PRNGKey(seed), episodes, params), steps, method, progress)
     wall = time.perf_counter() - t0
     score = envs.normalized_score(env_name, np.asarray(res.returns))
     ps = res.policy_state
@@ -74,7 +66,7 @@ def evaluate_dt(env_name: str, dt_path: str, target_return: float, episodes: int
     env = RewardInObs(envs.make(env_name))
     run = envs.make_rollout(env, make_dt_policy(cfg, target_return), steps, chunk_steps=chunk_steps)
     t0 = time.perf_counter()
-    res = _run_with_bar(run, (jax.random.PRNGKey(seed), episodes, DTParams(model, norm)), steps, "dt", progress)
+    res = run_with_bar(run, (jax.random.PRNGKey(seed), episodes, DTParams(model, norm)), steps, "dt", progress)
     wall = time.perf_counter() - t0
     score = envs.normalized_score(env_name, np.asarray(res.returns))
     lengths = np.asarray(res.lengths)

@@ -20,6 +20,7 @@ the price is that the wall-clock is the whole grid's, not a method's (timing.py 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -27,10 +28,9 @@ import time
 
 import jax
 import numpy as np
-import tqdm
 
 import jaxplan.envs as envs
-from jaxplan.cli import positive_int
+from jaxplan.cli import positive_int, run_with_bar
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.planners.calibration import grid_rollout, pick_delta_by_return
 from jaxplan.provenance import run_meta
@@ -40,9 +40,9 @@ def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: in
              chunk_steps: int | None = None, progress: bool = False) -> dict[str, np.ndarray]:
     """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes]."""
     policy, params = planner_from_models(models, "ensemble_action")
-    with tqdm.tqdm(total=steps, unit="step", desc="rollout", disable=not progress, file=sys.stdout) as bar:
-        res = jax.block_until_ready(grid_rollout(envs.make(env_name), policy, params, deltas, episodes, steps, seed,
-                                                 chunk_steps=chunk_steps, progress=bar.update))
+    run = functools.partial(grid_rollout, envs.make(env_name), policy, params, deltas, episodes, steps, seed,
+                            chunk_steps=chunk_steps)
+    res = run_with_bar(run, (), steps, "rollout", progress)
     shape = (len(deltas), episodes)
     ps = res.policy_state
     return {

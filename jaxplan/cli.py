@@ -1,8 +1,11 @@
-"""Argument types the experiment scripts share, so a bad size fails at parse time with one message."""
+"""What the experiment scripts share: argument types, so a bad size fails at parse time with one
+message, and a progress bar over a chunked rollout."""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from typing import Any, Callable
 
 
 def _bounded_int(lowest: int):
@@ -23,3 +26,12 @@ positive_int = _bounded_int(1)
 
 non_negative_int = _bounded_int(0)
 """argparse `type=` for counts where 0 means "off": an int >= 0."""
+
+
+def run_with_bar(run: Callable[..., Any], args: tuple, steps: int, desc: str, progress: bool) -> Any:
+    """`run(*args, progress=bar.update)` under a tqdm bar of `steps` env steps, blocked until done."""
+    import jax
+    import tqdm
+
+    with tqdm.tqdm(total=steps, unit="step", desc=desc, disable=not progress, file=sys.stdout) as bar:
+        return jax.block_until_ready(run(*args, progress=bar.update))

@@ -139,6 +139,22 @@ def test_bounded_int_types():
             parse(bad)
 
 
+def test_run_with_bar_counts_the_pieces_it_is_told_of_and_returns_the_result(capsys):
+    import jax.numpy as jnp
+    from jaxplan.cli import run_with_bar
+
+    def run(x, progress):
+        progress(3)
+        progress(4)
+        return {"y": jnp.asarray(x) + 1}
+
+    out = run_with_bar(run, (1,), 7, "pieces", progress=True)
+    assert int(out["y"]) == 2
+    bar = capsys.readouterr().out
+    assert "pieces" in bar and "7/7" in bar
+    assert run_with_bar(run, (2,), 7, "quiet", progress=False)["y"] == 3 and "quiet" not in capsys.readouterr().out
+
+
 def test_evaluate_grid_chooses_on_validation_episodes_only():
     """evaluate_grid.py: EA's delta by validation return, ea_calibrated's by validation saved NFE; reported columns unused."""
     import pathlib
