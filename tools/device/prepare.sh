@@ -31,6 +31,8 @@ if bad:
 print(f"{len(wheels)} wheels match the versions installed here")
 PY
 python3 -c "import mujoco, mujoco.mjx, brax, gymnasium.envs.mujoco; print('mujoco', mujoco.__version__, 'imports')" 2>&1 | grep -v warp
+# mujoco-mjx's wheel without its test scenes (19 -> 13 MB of wheels; session 17)
+python3 tools/device/slim_wheels.py .whl
 grep -qx '/.data/' .git/info/exclude 2>/dev/null || echo '/.data/' >> .git/info/exclude
 for spec in hopper:medium-expert walker2d:medium-expert hopper:medium walker2d:medium; do
   IFS=: read -r env ds <<< "$spec"
