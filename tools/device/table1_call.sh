@@ -1,7 +1,7 @@
 #!/bin/bash
 # One device call for issue 6: train (optional), then Table I's grid on what was trained, so that even
 # a single call that runs brings back both diffusers and measured rows.
-#   DDS / ENSEMBLES set: tools/device/train_models.sh first, cut to TRAIN_DEADLINE (default 310 s).
+#   DDS set (ENSEMBLES optional): tools/device/train_models.sh first, cut to TRAIN_DEADLINE (default 310 s).
 #   Then every export in runs/device_models/ (this call's, or a previous call's on the still-warm
 #   machine) is copied to the committed path jaxplan/assets/models/<dataset>/diffuser_dim32.msgpack
 #   (ens_<dataset>_nll.msgpack -> <dataset>/ensemble_nll.msgpack where the tree has none), so that
