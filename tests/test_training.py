@@ -360,3 +360,40 @@ def test_ensemble_quality_script_reports_the_error_it_measures(ens_run, dataset,
         bad = tmp_path / "bad.hdf5"
         save_d4rl(toy_dataset(obs_dim=OBS + 1), bad)
         ensemble_quality.main(["--dataset", str(bad), "--ensemble", ens_run[0], "--out", str(out)])
+
+
+def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
+    """experiments/evaluate_grid.py on tiny models and MJX hopper: Table I's four rows from one batch, read back by make_table1."""
+    import json
+    import pathlib
+    import sys
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+    import evaluate_grid
+    import make_table1
+    out = tmp_path / "grid"
+    steps, v, r = 6, 2, 3
+    argv = ["--env", "hopper", "--dataset-name", "toy", "--diffuser", dd_run[0], "--ensemble", ens_run[0],
+            "--grid", "1e9", "1e-9", "--validation-episodes", str(v), "--episodes", str(r), "--steps", str(steps),
+            "--chunk-steps", "6", "--target-saved", "0.5", "--no-progress", "--out", str(out)]
+    assert evaluate_grid.main(argv) == 0
+    data = json.loads((out / "evaluate.json").read_text())
+    rows = {row["method"]: row for row in data["rows"]}
+    assert set(rows) == {"dd", "static", "ea_nll", "ea_calibrated"}
+    assert [g["delta"] for g in data["grid"]] == [0.0, 1e-9, 1e9, None]  # sorted, DD first and Static (inf) last
+    assert all(row["episodes"] == r and row["validation"]["episodes"] == v for row in rows.values())
+    # DD plans at every step; a delta no uncertainty reaches plans only when the plan (H 8 > 6 steps) is new
+    assert rows["dd"]["saved_nfe"] == 0.0
+    assert rows["static"]["saved_nfe"] == pytest.approx(1 - r / rows["static"]["env_steps"])
+    g = {gr["delta"]: gr for gr in data["grid"]}
+    assert g[1e-9]["reported"]["saved_nfe"] == 0.0
+    assert g[1e9]["reported"]["saved_nfe"] == rows["static"]["saved_nfe"]
+    # ea_calibrated: the smallest threshold whose validation saved NFE reaches 0.5 (only 1e9's does)
+    assert rows["ea_calibrated"]["delta"] == 1e9
+    assert rows["ea_nll"]["delta"] in (1e-9, 1e9)
+    assert data["meta"]["batch"] == 4 * (v + r) and data["meta"]["args"]["ensemble_nll"] == ens_run[0]
+    assert (out / "grid.png").stat().st_size > 0
+    table = make_table1.rows_from(str(out / "evaluate.json"))
+    assert sorted(t["method"] for t in table) == sorted(rows) and {t["dataset"] for t in table} == {"toy"}
+    with pytest.raises(SystemExit):
+        evaluate_grid.main(argv[:-1] + [str(tmp_path / "bad"), "--grid", "0"])
+    assert not (tmp_path / "bad").exists()
