@@ -1,10 +1,23 @@
 """Shared, session-scoped compiled functions: XLA compiles of MJX are slow on the CPU."""
 
 import os
+import shutil
+import tempfile
 import warnings
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-warnings.filterwarnings("ignore", category=DeprecationWarning)
+# One persistent XLA cache per test run, shared by the xdist workers and their subprocesses (the
+# controller makes it and the environment carries it; set before jax is imported): a program that
+# another file already compiled (the same MJX step, the same tiny networks) is read back instead
+# of compiled again. Per run, so every run still compiles everything once, and removed after it.
+# JAXPLAN_TEST_XLA_CACHE=0 turns it off.
+_OWNER = "JAXPLAN_TEST_XLA_CACHE_DIR" not in os.environ
+if os.environ.get("JAXPLAN_TEST_XLA_CACHE", "1") != "0":
+    if _OWNER:
+        os.environ["JAXPLAN_TEST_XLA_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxplan-test-xla-cache-")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["JAXPLAN_TEST_XLA_CACHE_DIR"])
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import jax
 import pytest
@@ -33,3 +46,9 @@ def env_fns():
         return cache[name]
 
     return get
+
+
+def pytest_sessionfinish(session):
+    """The run's XLA cache goes with the run (the xdist controller, or a serial run, removes it)."""
+    if _OWNER and "JAXPLAN_TEST_XLA_CACHE_DIR" in os.environ:
+        shutil.rmtree(os.environ["JAXPLAN_TEST_XLA_CACHE_DIR"], ignore_errors=True)
