@@ -41,9 +41,6 @@ def _row(method, episodes, ret, delta=0.5):
 
 
 def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta(tmp_path):
-    import pathlib
-    import sys
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import make_table1
     a = _evaluate_file(tmp_path, "a.json", [_row("ea_nll", 10, 2.0), _row("static", 10, 1.0), _row("dt", 10, 45.0)])
     b = _evaluate_file(tmp_path, "b.json", [_row("ea_nll", 50, 90.0), _row("dd", 3, 19.0, 0.0)], device="NVIDIA H100")
@@ -90,9 +87,6 @@ def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
     (["--parts", "batched,nope"], "unknown --parts"),
 ])
 def test_timing_rejects_bad_flags_before_building_anything(argv, match, capsys, tmp_path):
-    import pathlib
-    import sys
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import timing
     with pytest.raises(SystemExit):
         timing.main(argv + ["--out", str(tmp_path / "t")])
@@ -103,9 +97,6 @@ def test_timing_rejects_bad_flags_before_building_anything(argv, match, capsys, 
 def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     """`--episode-timing whole`: one compiled call per episode, rows in issue 5's episode_timing.json schema."""
     import json
-    import pathlib
-    import sys
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import timing
     import numpy as np
     out = tmp_path / "t"
@@ -157,10 +148,7 @@ def test_run_with_bar_counts_the_pieces_it_is_told_of_and_returns_the_result(cap
 
 def test_evaluate_grid_chooses_on_validation_episodes_only():
     """evaluate_grid.py: EA's delta by validation return, ea_calibrated's by validation saved NFE; reported columns unused."""
-    import pathlib
-    import sys
     import numpy as np
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import evaluate_grid
     deltas = np.array([0.0, 0.1, 0.2, 0.5, np.inf])  # DD, three thresholds, Static
     v, r = 2, 3

@@ -332,12 +332,9 @@ def test_bfloat16_mixed_precision_changes_only_the_matmuls(ens_run, dataset):
 def test_ensemble_quality_script_reports_the_error_it_measures(ens_run, dataset, tmp_path):
     """experiments/ensemble_quality.py on a gzip file without next_observations: its error is predict's."""
     import json
-    import pathlib
-    import sys
 
     from jaxplan.data import load_d4rl
     from jaxplan.nets import predict
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import ensemble_quality
     path = tmp_path / "toy.hdf5"
     save_d4rl(dataclasses.replace(dataset, next_observations=None), path, compression="gzip")
@@ -365,9 +362,6 @@ def test_ensemble_quality_script_reports_the_error_it_measures(ens_run, dataset,
 def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
     """experiments/evaluate_grid.py on tiny models and MJX hopper: Table I's four rows from one batch, read back by make_table1."""
     import json
-    import pathlib
-    import sys
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
     import evaluate_grid
     import make_table1
     out = tmp_path / "grid"
