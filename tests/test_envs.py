@@ -110,11 +110,13 @@ def test_normalized_score():
         envs.normalized_score("ant", 1.0)
 
 
-def test_unrolled_line_search_and_fixed_newton_give_the_same_states_and_restore_mjx():
-    """unroll_line_search=True and fixed_newton_iterations=6: MJX's own trajectory; the patches are scoped."""
-    from mujoco.mjx._src import solver
+def test_unrolled_line_search_fixed_newton_and_rk4_unroll_give_the_same_states_and_restore_mjx():
+    """unroll_line_search=True (with MJX's own RK4 unroll of 3) and fixed_newton_iterations=6: MJX's trajectory; the patches are scoped."""
+    from mujoco.mjx._src import forward, solver
 
-    original_scan, original_jax = solver._while_loop_scan, solver.jax
+    from jaxplan.envs.compact_rk4 import MJX_RK4_UNROLL, resolve_rk4_unroll
+
+    original_scan, original_jax, original_forward_jax = solver._while_loop_scan, solver.jax, forward.jax
     actions = jax.random.uniform(jax.random.PRNGKey(1), (15, 3), minval=-1, maxval=1)
 
     key = jax.random.PRNGKey(0)
@@ -127,17 +129,25 @@ def test_unrolled_line_search_and_fixed_newton_give_the_same_states_and_restore_
         return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), actions)[1]).lower(key)
 
     # 4 line-search steps (what these models need at most) keep the unrolled program small to compile.
-    unrolled_env = envs.make("hopper", unroll_line_search=True, ls_iterations=4)
+    base_env = envs.make("hopper", ls_iterations=4)
+    assert base_env._rk4_unroll == 1  # the CPU default: RK4's stages as a rolled loop
+    unrolled_env = envs.make("hopper", unroll_line_search=True, ls_iterations=4, rk4_unroll=MJX_RK4_UNROLL)
     fixed_env = envs.make("hopper", fixed_newton_iterations=6, ls_iterations=4)
-    programs = [lowered(envs.make("hopper", ls_iterations=4)), lowered(unrolled_env), lowered(fixed_env)]  # patches act while tracing
-    assert solver._while_loop_scan is original_scan and solver.jax is original_jax
+    programs = [lowered(base_env), lowered(unrolled_env), lowered(fixed_env)]  # patches act while tracing
+    assert solver._while_loop_scan is original_scan and solver.jax is original_jax and forward.jax is original_forward_jax
     with concurrent.futures.ThreadPoolExecutor(2) as pool:  # XLA compiles on the two cores
         base, unrolled, fixed = [c(key) for c in pool.map(lambda p: p.compile(), programs)]
     assert np.isfinite(np.asarray(base)).all()
-    np.testing.assert_allclose(np.asarray(unrolled), np.asarray(base), atol=1e-6, rtol=0)
+    # MJX's RK4 unroll of 3 against the rolled loop: the same arithmetic, fused differently
+    # by XLA (float32 rounding: ~1e-7 a step, growing slowly over 15 steps).
+    np.testing.assert_allclose(np.asarray(unrolled), np.asarray(base), atol=2e-5, rtol=0)
     np.testing.assert_array_equal(np.asarray(fixed), np.asarray(base))
     with pytest.raises(ValueError, match="fixed_newton_iterations"):
         envs.make("hopper", fixed_newton_iterations=0)
+    with pytest.raises(ValueError, match="rk4_unroll"):
+        envs.make("hopper", rk4_unroll=0)
+    assert resolve_rk4_unroll(None, "cpu") == 1 and resolve_rk4_unroll(None, "gpu") == MJX_RK4_UNROLL
+    assert resolve_rk4_unroll(2, "gpu") == 2
 
 
 def test_solver_patches_name_the_missing_mjx_internal(monkeypatch):

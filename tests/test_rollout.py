@@ -77,7 +77,8 @@ def test_rollout_matches_step_loop(hopper_run, env_fns):
     s = env_fns("hopper").reset(jax.random.split(jax.random.split(jax.random.PRNGKey(0))[0], 4)[b])
     total = 0.0
     for t in range(int(res.lengths[b])):
-        np.testing.assert_allclose(np.asarray(s.obs), traj["observations"][t, b], atol=1e-6)
+        # float32 rounding only: XLA fuses the rolled RK4 loop differently batched and alone (1e-6 seen)
+        np.testing.assert_allclose(np.asarray(s.obs), traj["observations"][t, b], atol=1e-5)
         s = step(s, jnp.asarray(traj["actions"][t, b]))
         total += float(s.reward)
     assert total == pytest.approx(float(res.returns[b]), rel=1e-5)

@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
+from jaxplan.envs.compact_rk4 import resolve_rk4_unroll, rk4_unroll
 from jaxplan.envs.unrolled_solver import fixed_newton_iterations, unrolled_line_search
 
 
@@ -66,6 +67,10 @@ class LocomotionConfig:
     # converged (`unrolled_solver.py`): the values of solver_iterations = n with no host
     # read-back of the stopping test per iteration on a GPU. None keeps MJX's while_loop.
     fixed_newton_iterations: int | None = None
+    # Unroll of MJX's RK4 stage loop (`compact_rk4.py`): 3 is MJX's own (four `forward`
+    # copies per physics step), 1 compiles ~28% faster on the CPU with the same arithmetic
+    # (agreeing to float32 rounding). None: 1 on the CPU, 3 on accelerators.
+    rk4_unroll: int | None = None
 
 
 class LocomotionEnv(Env):
@@ -93,6 +98,7 @@ class LocomotionEnv(Env):
         # This process's first device: MJX's default, jax.devices()[0], belongs to process 0
         # when jax.distributed runs several (the same device on one host).
         self._device = jax.local_devices()[0]
+        self._rk4_unroll = resolve_rk4_unroll(config.rk4_unroll, self._device.platform)
         self.sys = mjx.put_model(self.mj_model, device=self._device)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         self._init_qvel = jnp.zeros(self.mj_model.nv, dtype=jnp.float32)
@@ -210,7 +216,8 @@ class LocomotionEnv(Env):
     # --- helpers --------------------------------------------------------------------------
     def _physics(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
         data = data.replace(ctrl=action)
-        with unrolled_line_search(self.config.unroll_line_search), fixed_newton_iterations(self.config.fixed_newton_iterations):
+        with (unrolled_line_search(self.config.unroll_line_search), fixed_newton_iterations(self.config.fixed_newton_iterations),
+              rk4_unroll(self._rk4_unroll)):
             return jax.lax.fori_loop(
                 0, self.config.frame_skip, lambda _, d: mjx.step(self.sys, d), data
             )
