@@ -42,7 +42,7 @@ def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrid
         "steps_per_s": batch * steps / best, "first_call_s": compile_s, "device": device_name(),
         "ls_iterations": int(env.mj_model.opt.ls_iterations), "solver_iterations": int(env.mj_model.opt.iterations),
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll_line_search": bool(env.config.unroll_line_search),
-        "fixed_newton_iterations": env.config.fixed_newton_iterations,
+        "fixed_newton_iterations": env.config.fixed_newton_iterations, "rk4_unroll": env._rk4_unroll,
     }
 
 
@@ -80,6 +80,8 @@ def main() -> None:
     ap.add_argument("--unroll-ls", action="store_true", help="LocomotionConfig.unroll_line_search=True")
     ap.add_argument("--fixed-newton", type=non_negative_int, nargs="+", default=[0],
                     help="LocomotionConfig.fixed_newton_iterations values to time (0: MJX's while_loop)")
+    ap.add_argument("--rk4-unroll", type=non_negative_int, nargs="+", default=[0],
+                    help="LocomotionConfig.rk4_unroll values (0: the default, 1 on the CPU and MJX's 3 elsewhere)")
     ap.add_argument("--no-gym", action="store_true", help="skip the Gymnasium CPU row")
     ap.add_argument("--tag", default="", help="suffix of the output file names")
     args = ap.parse_args()
@@ -90,11 +92,11 @@ def main() -> None:
     def write():  # after every row, so a run cut short keeps what it measured
         with open(stem + ".json", "w") as f:
             json.dump(rows, f, indent=1)
-        lines = ["| env | implementation | ls iters | unrolled ls | fixed Newton | B | env-steps/s | first call (compile) s | device |",
-                 "|---|---|---|---|---|---|---|---|---|"]
+        lines = ["| env | implementation | ls iters | unrolled ls | fixed Newton | RK4 unroll | B | env-steps/s | first call (compile) s | device |",
+                 "|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             lines.append(f"| {r['env']} | {r['impl']} | {r.get('ls_iterations', '-')} | {r.get('unroll_line_search', '-')} | "
-                         f"{r.get('fixed_newton_iterations') or '-'} | {r['B']} | "
+                         f"{r.get('fixed_newton_iterations') or '-'} | {r.get('rk4_unroll', '-')} | {r['B']} | "
                          f"{r['steps_per_s']:,.0f} | {r['first_call_s']:.1f} | {r['device']} |")
         with open(stem + ".md", "w") as f:
             f.write("\n".join(lines) + "\n")
@@ -109,11 +111,12 @@ def main() -> None:
                 print(f"skipping the Gymnasium CPU row: {e}", flush=True)
         for ls in args.ls_iterations:
             for fixed in args.fixed_newton:
-                for b in args.batch:
-                    rows.append(bench_mjx(name, b, args.steps, ls_iterations=ls or None, unroll_line_search=args.unroll_ls,
-                                          fixed_newton_iterations=fixed or None))
-                    print(rows[-1], flush=True)
-                    write()
+                for rk4 in args.rk4_unroll:
+                    for b in args.batch:
+                        rows.append(bench_mjx(name, b, args.steps, ls_iterations=ls or None, unroll_line_search=args.unroll_ls,
+                                              fixed_newton_iterations=fixed or None, rk4_unroll=rk4 or None))
+                        print(rows[-1], flush=True)
+                        write()
     print(write())
 
 
