@@ -37,9 +37,10 @@ from jaxplan.provenance import run_meta
 
 
 def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int,
-             chunk_steps: int | None = None, progress: bool = False) -> dict[str, np.ndarray]:
+             chunk_steps: int | None = None, progress: bool = False,
+             chunk_fractions: tuple[float, ...] | None = None) -> dict[str, np.ndarray]:
     """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes]."""
-    policy, params = planner_from_models(models, "ensemble_action")
+    policy, params = planner_from_models(models, "ensemble_action", chunk_fractions=chunk_fractions)
     run = functools.partial(grid_rollout, envs.make(env_name), policy, params, deltas, episodes, steps, seed,
                             chunk_steps=chunk_steps)
     res = run_with_bar(run, (), steps, "rollout", progress)
@@ -124,6 +125,9 @@ def main(argv=None) -> int:
     ap.add_argument("--target-saved", type=float, default=0.9, help="ea_calibrated's saved-NFE target (on validation)")
     ap.add_argument("--chunk-steps", type=positive_int, default=100,
                     help="env steps per jitted piece: the progress bar's resolution; the rollout stops once every episode ended")
+    ap.add_argument("--chunk-fractions", type=float, nargs="+", default=None,
+                    help="sub-batch sizes of the sampler as fractions of the batch, one compiled sampler each "
+                         "(default: the planner's 1/16 1/8 1/4 1/2 1); fewer sizes compile faster, more pad fewer rows")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (logs)")
     ap.add_argument("--out", default="out/evaluate_grid")
     args = ap.parse_args(argv)
@@ -132,6 +136,8 @@ def main(argv=None) -> int:
         ap.error(f"argument --grid: thresholds must be finite and > 0, got {args.grid}")
     if not 0 <= args.target_saved <= 1:
         ap.error(f"argument --target-saved: must be in [0, 1], got {args.target_saved}")
+    if args.chunk_fractions and not all(0 < f <= 1 for f in args.chunk_fractions):
+        ap.error(f"argument --chunk-fractions: fractions must be in (0, 1], got {args.chunk_fractions}")
     models = load_models(args.diffuser, args.ensemble, args.env)
     head = models.ensemble_config.ensemble_config.head
     deltas = np.concatenate([[0.0], grid, [np.inf]])
@@ -139,7 +145,8 @@ def main(argv=None) -> int:
     print(f"{args.env} {args.dataset_name}: {len(deltas)} thresholds x ({v} validation + {r} reported) episodes, "
           f"{args.steps} steps, as one batch in jitted pieces of {args.chunk_steps} steps (the first compiles)", flush=True)
     t0 = time.perf_counter()
-    out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed, args.chunk_steps, not args.no_progress)
+    out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed, args.chunk_steps, not args.no_progress,
+                   tuple(args.chunk_fractions) if args.chunk_fractions else None)
     wall = time.perf_counter() - t0
     val = [summarize(out, i, slice(0, v)) for i in range(len(deltas))]
     rep = [summarize(out, i, slice(v, v + r)) for i in range(len(deltas))]

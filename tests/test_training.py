@@ -368,7 +368,8 @@ def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
     steps, v, r = 6, 2, 3
     argv = ["--env", "hopper", "--dataset-name", "toy", "--diffuser", dd_run[0], "--ensemble", ens_run[0],
             "--grid", "1e9", "1e-9", "--validation-episodes", str(v), "--episodes", str(r), "--steps", str(steps),
-            "--chunk-steps", "6", "--target-saved", "0.5", "--no-progress", "--out", str(out)]
+            "--chunk-steps", "6", "--target-saved", "0.5", "--no-progress", "--out", str(out),
+            "--chunk-fractions", "0.5", "1"]  # two sampler sizes (10, 20 of 20 episodes): the default's five compile 5 U-Nets
     assert evaluate_grid.main(argv) == 0
     data = json.loads((out / "evaluate.json").read_text())
     rows = {row["method"]: row for row in data["rows"]}
@@ -385,9 +386,12 @@ def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
     assert rows["ea_calibrated"]["delta"] == 1e9
     assert rows["ea_nll"]["delta"] in (1e-9, 1e9)
     assert data["meta"]["batch"] == 4 * (v + r) and data["meta"]["args"]["ensemble_nll"] == ens_run[0]
+    assert data["meta"]["args"]["chunk_fractions"] == [0.5, 1.0]
     assert (out / "grid.png").stat().st_size > 0
     table = make_table1.rows_from(str(out / "evaluate.json"))
     assert sorted(t["method"] for t in table) == sorted(rows) and {t["dataset"] for t in table} == {"toy"}
-    with pytest.raises(SystemExit):
-        evaluate_grid.main(argv[:-1] + [str(tmp_path / "bad"), "--grid", "0"])
+    bad_out = argv.index("--out") + 1
+    for bad in (["--grid", "0"], ["--chunk-fractions", "0"]):
+        with pytest.raises(SystemExit):
+            evaluate_grid.main(argv[:bad_out] + [str(tmp_path / "bad")] + argv[bad_out + 1:] + bad)
     assert not (tmp_path / "bad").exists()
