@@ -42,7 +42,7 @@ def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrid
         "steps_per_s": batch * steps / best, "first_call_s": compile_s, "device": device_name(),
         "ls_iterations": int(env.mj_model.opt.ls_iterations), "solver_iterations": int(env.mj_model.opt.iterations),
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll_line_search": bool(env.config.unroll_line_search),
-        "fixed_newton_iterations": env.config.fixed_newton_iterations, "rk4_unroll": env._rk4_unroll,
+        "fixed_newton_iterations": env.config.fixed_newton_iterations, "rk4_unroll": env.rk4_unroll,
     }
 
 

@@ -68,7 +68,7 @@ class LocomotionConfig:
     # read-back of the stopping test per iteration on a GPU. None keeps MJX's while_loop.
     fixed_newton_iterations: int | None = None
     # Unroll of MJX's RK4 stage loop (`compact_rk4.py`): 3 is MJX's own (four `forward`
-    # copies per physics step), 1 compiles ~28% faster on the CPU with the same arithmetic
+    # copies per physics step), 1 compiles 26-35% faster on the CPU with the same arithmetic
     # (agreeing to float32 rounding). None: 1 on the CPU, 3 on accelerators.
     rk4_unroll: int | None = None
 
@@ -116,6 +116,11 @@ class LocomotionEnv(Env):
     @property
     def backend(self) -> str:
         return "mjx"
+
+    @property
+    def rk4_unroll(self) -> int:
+        """The unroll of MJX's RK4 stage loop this env traces with (`config.rk4_unroll` resolved)."""
+        return self._rk4_unroll
 
     @property
     def dt(self) -> float:

@@ -20,11 +20,14 @@ each solve once MJX's own test says it has converged, so its values are those of
 from __future__ import annotations
 
 import contextlib
+import functools
 from typing import Any, Callable, Iterator
 
 import jax
 import jax.numpy as jnp
 from mujoco.mjx._src import solver as _mjx_solver
+
+from jaxplan.envs.mjx_patch import JaxWith, LaxWith, patched
 
 
 def _while_loop_scan_unrolled(cond_fun: Callable[[Any], jax.Array], body_fun: Callable[[Any], Any],
@@ -53,37 +56,6 @@ def _while_loop_fixed(cond_fun: Callable[[Any], jax.Array], body_fun: Callable[[
     return jax.lax.scan(step, init_val, None, length=n)[0]
 
 
-def _require_solver_attr(name: str) -> None:
-    """Raise a clear error if this mujoco-mjx's solver lacks what the patches replace."""
-    if not hasattr(_mjx_solver, name):
-        raise RuntimeError(f"mujoco.mjx._src.solver has no {name!r} in this mujoco-mjx version; "
-                           "unroll_line_search / fixed_newton_iterations patch it (tested with "
-                           "mujoco-mjx 3.17): turn the option off or pin mujoco-mjx")
-
-
-class _LaxFixedWhile:
-    """`jax.lax` whose `while_loop` is `_while_loop_fixed` with `n` steps."""
-
-    def __init__(self, n: int):
-        self._n = n
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(jax.lax, name)
-
-    def while_loop(self, cond_fun, body_fun, init_val):
-        return _while_loop_fixed(cond_fun, body_fun, init_val, self._n)
-
-
-class _JaxFixedWhile:
-    """The `jax` module as MJX's solver sees it, with `lax` swapped for `_LaxFixedWhile`."""
-
-    def __init__(self, n: int):
-        self.lax = _LaxFixedWhile(n)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(jax, name)
-
-
 @contextlib.contextmanager
 def fixed_newton_iterations(n: int | None) -> Iterator[None]:
     """While active (at trace time), MJX's Newton loop is a scan of exactly `n` iterations."""
@@ -92,13 +64,9 @@ def fixed_newton_iterations(n: int | None) -> Iterator[None]:
         return
     if int(n) < 1:
         raise ValueError(f"fixed_newton_iterations must be >= 1, got {n}")
-    _require_solver_attr("jax")
-    original = _mjx_solver.jax
-    _mjx_solver.jax = _JaxFixedWhile(int(n))
-    try:
+    fixed = functools.partial(_while_loop_fixed, n=int(n))
+    with patched(_mjx_solver, "jax", JaxWith(LaxWith(while_loop=fixed)), "fixed_newton_iterations"):
         yield
-    finally:
-        _mjx_solver.jax = original
 
 
 @contextlib.contextmanager
@@ -107,10 +75,5 @@ def unrolled_line_search(enabled: bool = True) -> Iterator[None]:
     if not enabled:
         yield
         return
-    _require_solver_attr("_while_loop_scan")
-    original = _mjx_solver._while_loop_scan
-    _mjx_solver._while_loop_scan = _while_loop_scan_unrolled
-    try:
+    with patched(_mjx_solver, "_while_loop_scan", _while_loop_scan_unrolled, "unroll_line_search"):
         yield
-    finally:
-        _mjx_solver._while_loop_scan = original
