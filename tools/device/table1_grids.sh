@@ -1,14 +1,15 @@
 #!/bin/bash
 # Issue 6, second of two back-to-back device calls (after tools/device/table1_train.sh, on the still-warm
 # machine): Table I's grids (experiments/evaluate_grid.py, NLL ensemble) for the datasets in GRIDS
-# (default the five trained by the first call), PAR of them side by side on the one GPU (default all),
+# (default the five trained by the first call), in PAR queues side by side on the one GPU (default one each),
 # each cut to what is left of DEADLINE. Diffusers from runs/device_models/dd_<env>-<dataset>.msgpack (the
 # first call's, kept on the warm machine) or else .data/dd/ (carried); the committed NLL ensembles
 # (`slim_tree.sh on` keeping them); the persistent XLA cache in runs/jax_cache/ (hopper's and walker2d's
 # grid programs, compiled by the first call). $OUT: summary.md, results.tar (each grid's evaluate.json,
 # grid.png and log), and the diffusers named in RETURN (default the fifth, walker2d-medium-replay's).
 set -u
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs /tmp/grid
+OUT=${OUT:-/tmp/out}; rm -rf /tmp/summary.md /tmp/grid /tmp/logs  # the first call's, already back
+mkdir -p "$OUT" /tmp/logs /tmp/grid
 DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the wheel preflight
 export JAX_COMPILATION_CACHE_DIR=$PWD/runs/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 A=jaxplan/assets/models
@@ -17,15 +18,17 @@ GRIDS=${GRIDS:-hopper-medium walker2d-medium-expert hopper-medium-replay walker2
 n=$(echo $GRIDS | wc -w); PAR=${PAR:-$n}
 export GFRAC=$(python3 -c "print(round(0.9 / $PAR, 2))")
 ls runs/device_models runs/jax_cache 2>/dev/null | head -20
-i=0; pids=()
-for name in $GRIDS; do
-  env=${name%%-*}; ds=${name#*-}
-  dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack
-  grid "$env" "$ds" "$dd" "$A/$name/ensemble_nll.msgpack" $(( DEADLINE - 30 )) &
-  pids+=($!); i=$(( i + 1 ))
-  if [ $(( i % PAR )) -eq 0 ]; then wait "${pids[@]}"; pids=(); fi
+# PAR queues, the grids dealt to them in GRIDS' order; each queue runs its grids one after another.
+names=($GRIDS); pids=()
+for (( q = 0; q < PAR; q++ )); do
+  ( for (( j = q; j < ${#names[@]}; j += PAR )); do
+      name=${names[$j]}; env=${name%%-*}; ds=${name#*-}
+      dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack
+      grid "$env" "$ds" "$dd" "$A/$name/ensemble_nll.msgpack" $(( DEADLINE - 30 ))
+    done ) &
+  pids+=($!)
 done
-wait "${pids[@]}" 2>/dev/null
+wait "${pids[@]}"
 for name in ${RETURN:-walker2d-medium-replay}; do cp runs/device_models/dd_$name.msgpack "$OUT/" 2>/dev/null; done
 cp /tmp/summary.md "$OUT/" 2>/dev/null
 cp -r /tmp/grid /tmp/logs/ 2>/dev/null
