@@ -1,6 +1,6 @@
 #!/bin/bash
 # Issue 6, first of two back-to-back device calls (session 21): the five diffusers Table I still lacks,
-# side by side (tools/device/train_models.sh, TRAIN_DEADLINE s, default 330), and meanwhile hopper
+# side by side (tools/device/train_models.sh, TRAIN_DEADLINE s, default 450), and meanwhile hopper
 # medium-expert's grid on its committed diffuser (which also fills the persistent XLA cache with the
 # hopper grid program that the other hopper datasets reuse) and a walker2d warm-up grid on a 100-step
 # throwaway diffuser (same shapes, so the walker2d program is cached too; its rows are not results).
@@ -19,7 +19,7 @@ DDS=""
 for ds in hopper-medium hopper-medium-replay walker2d-medium-expert walker2d-medium walker2d-medium-replay; do
   DDS="$DDS ${ds%%-*}:$P/$ds.hdf5:none"
 done
-( DEADLINE=${TRAIN_DEADLINE:-330} OUT=/tmp/train_out DDS="$DDS" bash tools/device/train_models.sh > /tmp/logs/train.log 2>&1
+( DEADLINE=${TRAIN_DEADLINE:-450} OUT=/tmp/train_out DDS="$DDS" bash tools/device/train_models.sh > /tmp/logs/train.log 2>&1
   echo "training done at $(( $(date +%s) - START )) s" ) &
 train=$!
 # hopper-ME's grid on the committed diffuser, beside the training
