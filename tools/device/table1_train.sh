@@ -7,7 +7,7 @@
 # The second call, tools/device/table1_grids.sh, runs the other grids on the still-warm machine from
 # runs/device_models/ (git-ignored, kept between calls) with the cache in runs/jax_cache/.
 # Carry .whl and .data/packed (pack_datasets.py); `slim_tree.sh on` keeping hopper-ME's diffuser and
-# NLL ensemble. $OUT: four of the five diffusers (dd_<env>-<dataset>.msgpack; 64 MiB come back per call,
+# NLL ensemble (62 MiB in all with the six packed datasets' five). $OUT: four of the five diffusers (dd_<env>-<dataset>.msgpack; 64 MiB come back per call,
 # the fifth waits in runs/device_models/ for the second call), summary.md, results.tar (logs, grid).
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs /tmp/grid runs/device_models
@@ -26,12 +26,15 @@ train=$!
 ( GFRAC=0.12 grid hopper medium-expert $A/hopper-medium-expert/diffuser_dim32.msgpack \
     $A/hopper-medium-expert/ensemble_nll.msgpack $(( DEADLINE - 40 )) ) &
 gh=$!
-# walker2d warm-up: a 100-step throwaway diffuser, then its grid with 100 steps (compiles what the real ones run)
+# walker2d warm-up: a 100-step throwaway diffuser and NLL ensemble (the committed ensembles' shapes), then
+# their grid over 100 steps (compiles what the real ones run; not results)
 ( XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 timeout 150 python3 experiments/train_diffuser.py --dataset $P/walker2d-medium-expert.hdf5 \
     --env walker2d --workdir /tmp/dd_warm --dim 32 --steps 100 --no-progress --export /tmp/warm_walker2d.msgpack > /tmp/logs/warm_train.log 2>&1
   echo "warm-up diffuser rc=$? at $(( $(date +%s) - START )) s"
-  [ -f /tmp/warm_walker2d.msgpack ] && GFRAC=0.08 grid walker2d warmup /tmp/warm_walker2d.msgpack \
-    $A/walker2d-medium-expert/ensemble_nll.msgpack 240 --steps 100 ) &
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 timeout 150 python3 experiments/train_ensemble.py --dataset $P/walker2d-medium-expert.hdf5 \
+    --env walker2d --head nll --workdir /tmp/ens_warm --steps 100 --no-progress --export /tmp/warm_walker2d_nll.msgpack > /tmp/logs/warm_ens.log 2>&1
+  echo "warm-up ensemble rc=$? at $(( $(date +%s) - START )) s"
+  GFRAC=0.08 grid walker2d warmup /tmp/warm_walker2d.msgpack /tmp/warm_walker2d_nll.msgpack 240 --steps 100 ) &
 gw=$!
 wait $train
 cat /tmp/logs/train.log | grep -v -i warp | tail -12
