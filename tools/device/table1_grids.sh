@@ -1,7 +1,7 @@
 #!/bin/bash
 # Issue 6, second of two back-to-back device calls (after tools/device/table1_train.sh, on the still-warm
 # machine): Table I's grids (experiments/evaluate_grid.py, NLL ensemble) for the datasets in GRIDS
-# (default the five trained by the first call), in PAR queues side by side on the one GPU (default one each),
+# (default the two the first call leaves: hopper-ME on its committed diffuser, walker2d-MR), in PAR queues side by side on the one GPU (default one each),
 # each cut to what is left of DEADLINE. Diffusers from runs/device_models/dd_<env>-<dataset>.msgpack (the
 # first call's, kept on the warm machine) or else .data/dd/ (carried); the committed NLL ensembles
 # (`slim_tree.sh on` keeping them); the persistent XLA cache in runs/jax_cache/ (hopper's and walker2d's
@@ -14,7 +14,7 @@ DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the whee
 export JAX_COMPILATION_CACHE_DIR=$PWD/runs/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 A=jaxplan/assets/models
 source tools/device/grid_lib.sh  # grid ENV DS DD ENS CAP [ARGS...]
-GRIDS=${GRIDS:-hopper-medium walker2d-medium-expert hopper-medium-replay walker2d-medium walker2d-medium-replay}
+GRIDS=${GRIDS:-hopper-medium-expert walker2d-medium-replay}
 n=$(echo $GRIDS | wc -w); PAR=${PAR:-$n}
 export GFRAC=$(python3 -c "print(round(0.9 / $PAR, 2))")
 ls runs/device_models runs/jax_cache 2>/dev/null | head -20
