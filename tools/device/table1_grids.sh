@@ -1,10 +1,11 @@
 #!/bin/bash
 # Issue 6, second of two back-to-back device calls (after tools/device/table1_train.sh, on the still-warm
 # machine): Table I's grids (experiments/evaluate_grid.py, NLL ensemble) for the datasets in GRIDS
-# (default the two the first call leaves: hopper-ME on its committed diffuser, walker2d-MR), in PAR queues side by side on the one GPU (default one each),
-# each cut to what is left of DEADLINE. Diffusers from runs/device_models/dd_<env>-<dataset>.msgpack (the
-# first call's, kept on the warm machine) or else .data/dd/ (carried); the committed NLL ensembles
-# (`slim_tree.sh on` keeping them); the persistent XLA cache in runs/jax_cache/ (hopper's and walker2d's
+# (default the two the first call leaves: hopper-ME on its committed diffuser, walker2d-MR), in PAR
+# queues side by side on the one GPU (default one each), each cut to what is left of DEADLINE. Diffusers from runs/device_models/dd_<env>-<dataset>.msgpack (the
+# first call's, kept on the warm machine), else .data/dd/ (carried), else the committed one; the committed
+# NLL ensembles (for the default: `slim_tree.sh on` keeping hopper-medium-expert/diffuser_dim32.msgpack and
+# both datasets' ensemble_nll.msgpack, 41 MiB with the wheels, measured); the persistent XLA cache in runs/jax_cache/ (hopper's and walker2d's
 # grid programs, compiled by the first call). $OUT: summary.md, results.tar (each grid's evaluate.json,
 # grid.png and log), and the diffusers named in RETURN (default the fifth, walker2d-medium-replay's).
 set -u
