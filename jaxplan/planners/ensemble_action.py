@@ -97,6 +97,15 @@ def _per_episode(delta: float | jax.Array, b: int) -> jax.Array:
     return jnp.broadcast_to(d, (b,))
 
 
+def plan_action(
+    ensemble_config: EnsembleConfig, ensemble: Any, normalizer: Any, obs: jax.Array, plan: jax.Array, index: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """The ensemble's action [B, A] and uncertainty [B] for reaching plan[b, index[b]] (clipped to H - 1) from obs."""
+    h = plan.shape[1]
+    target = jnp.take_along_axis(plan, jnp.clip(index, 0, h - 1)[:, None, None], axis=1)[:, 0]
+    return predict(ensemble_config, ensemble, normalizer.normalize(obs), normalizer.normalize(target))
+
+
 def make_planner(
     sample_fn: Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array],
     ensemble_config: EnsembleConfig,
@@ -132,9 +141,7 @@ def make_planner(
         )
 
     def act(params: PlannerParams, obs: jax.Array, plan: jax.Array, index: jax.Array):
-        target = jnp.take_along_axis(plan, jnp.clip(index, 0, h - 1)[:, None, None], axis=1)[:, 0]
-        norm = params.ensemble_normalizer
-        return predict(ensemble_config, params.ensemble, norm.normalize(obs), norm.normalize(target))
+        return plan_action(ensemble_config, params.ensemble, params.ensemble_normalizer, obs, plan, index)
 
     def step(params: PlannerParams, st: PlannerState, obs: jax.Array, active: jax.Array, rng: jax.Array):
         b = obs.shape[0]
