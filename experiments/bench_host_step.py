@@ -11,6 +11,9 @@ call blocked on its result as the episode loop does:
   - ea_no_plan: Ensemble Action's whole step when no episode needs a plan (delta = inf, a
     fresh plan): two ensemble passes, the "any episode needs a plan" conditional, bookkeeping;
   - plan: DD's step, which samples a plan every call (K denoiser calls of 2 rows, guided);
+  - split_decide: `jaxplan.planners.split`'s decision with the ensemble on the host CPU (the
+    split episode's whole planless step but for the env), and split_replan: its sampler call on
+    the default device with the plan's copy back to the CPU;
   - gym: one Gymnasium Hopper-v4 step (MuJoCo C).
 
 Random weights (as experiments/timing.py): the timings are real, the returns are not.
@@ -39,6 +42,7 @@ from jaxplan.cli import positive_int  # noqa: E402
 from jaxplan.envs.host import make_gym_env  # noqa: E402
 from jaxplan.nets import predict  # noqa: E402
 from jaxplan.planners import make_planner  # noqa: E402
+from jaxplan.planners.split import make_split_planner  # noqa: E402
 from jaxplan.provenance import command_line, device_name, git_commit  # noqa: E402
 
 
@@ -87,6 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     if replans != int(st.replans[0]):
         raise SystemExit("the EA step from a fresh plan replanned; the no-plan timing would be wrong")
 
+    split = make_split_planner(sample, ecfg, pcfg)
+    cpu = split.decide_device
+    ens_cpu, norm_cpu = jax.device_put(params.ensemble, cpu), jax.device_put(norm, cpu)
+    unet_acc = jax.device_put(params.unet, split.plan_device)
+    dnorm_acc = jax.device_put(params.diffuser_normalizer, split.plan_device)
+    plan_cpu, index = jax.device_put(st.plan, cpu), np.full((1,), 2, np.int32)
+
     def gym_step():
         gym_env.step(np.zeros(env.action_size))
         return np.zeros(1)
@@ -97,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         "ensemble": median_ms(lambda: ens(params.ensemble, obs), r),
         "ea_no_plan": median_ms(lambda: ea_step(params, st, obs, key), r),
         "plan": median_ms(lambda: dd_step(params, st, obs, key), plan_repeats),
+        "split_decide": median_ms(lambda: split.decide(ens_cpu, norm_cpu, obs, plan_cpu, index), r),
+        "split_replan": median_ms(
+            lambda: jax.device_put(split.replan(unet_acc, dnorm_acc, key, np.int32(3), obs), cpu), plan_repeats),
         "gym": median_ms(gym_step, r),
     }
     result = {"env": args.env, "device": device_name(), "unet_params": n_params, "sample_dtype": args.sample_dtype,

@@ -13,7 +13,9 @@
 - Host env (--parts ea_host,dd_host): the same B = 1 episodes with the physics on the host's
   MuJoCo C (Gymnasium's Hopper-v4 / Walker2d-v4, the paper's setting) and one jitted policy call
   per step on the device (`jaxplan.envs.host`); rows in episode_timing.json with
-  "env_backend": "mujoco-c (host)".
+  "env_backend": "mujoco-c (host)". --parts ea_split: EA's host episode with its decision and
+  ensemble on the host CPU and only the sampler on the device (`jaxplan.planners.split`), method
+  "ensemble_action_split".
 Untrained networks make the robot fall, so episodes keep running past unhealthy states
 (`terminate_when_unhealthy=False`) and every step is timed; with checkpoints the real task's
 termination is kept unless --no-termination is given. Without --delta, EA's threshold is
@@ -179,7 +181,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=positive_int, nargs="*", default=[50, 1000])
     ap.add_argument("--batched-steps", type=positive_int, nargs="*", default=None, help="steps timed per --batch (default 20)")
     ap.add_argument("--parts", default="ea_episode,dd_episode,batched,dt",
-                    help="what to measure, in this order: comma list of ea_episode, dd_episode, batched, dt, ea_host, dd_host")
+                    help="what to measure, in this order: comma list of ea_episode, dd_episode, batched, dt, ea_host, dd_host, "
+                         "ea_split (EA host episode, decision on the host CPU: jaxplan.planners.split)")
     ap.add_argument("--no-termination", action="store_true")
     ap.add_argument("--unroll-ls", action="store_true", help="env with LocomotionConfig.unroll_line_search=True")
     ap.add_argument("--fixed-newton", type=non_negative_int, default=0, help="env with LocomotionConfig.fixed_newton_iterations (0: MJX's while_loop)")
@@ -194,7 +197,7 @@ def main(argv=None) -> int:
     if bool(args.diffuser) != bool(args.ensemble):
         ap.error("--diffuser and --ensemble go together")
     parts = args.parts.split(",")
-    known = ("ea_episode", "dd_episode", "batched", "dt", "ea_host", "dd_host")
+    known = ("ea_episode", "dd_episode", "batched", "dt", "ea_host", "dd_host", "ea_split")
     if set(parts) - set(known):
         ap.error(f"unknown --parts {sorted(set(parts) - set(known))}; valid: {list(known)}")
     if any(n % args.chunk for n in (args.episode_steps, args.table_steps, args.dd_episode_steps or args.chunk)):
@@ -286,12 +289,20 @@ def main(argv=None) -> int:
     def host_episode(name: str, pol, steps: int) -> None:  # B = 1 with MuJoCo C on the host
         from jaxplan.envs.host import make_gym_env, run_host_episode
 
-        r = run_host_episode(make_gym_env(args.env, terminate_when_unhealthy=terminate), pol, params, steps, args.seed)
+        gym_env = make_gym_env(args.env, terminate_when_unhealthy=terminate)
+        if pol is None:  # EA split: decision on the host CPU, sampler on the device
+            from jaxplan.planners.split import make_split_planner, run_split_episode
+
+            r = run_split_episode(gym_env, make_split_planner(sample, ecfg, pcfg), params, delta, steps, args.seed)
+            timed_as = "host env, decision on the host CPU, sampler on the device"
+        else:
+            r = run_host_episode(gym_env, pol, params, steps, args.seed)
+            timed_as = "host env, one jitted policy call per step"
         ps = r.policy_state
         row = {"env": args.env, "method": name, "steps": steps, "seconds": r.seconds, "compile_seconds": r.compile_seconds,
                "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "env_backend": "mujoco-c (host)",
                "sample_dtype": args.sample_dtype,
-               "host_cpu": cpu_name(), "timed_as": "host env, one jitted policy call per step",
+               "host_cpu": cpu_name(), "timed_as": timed_as,
                "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length, "episode_return": r.returns,
                "normalized_return": float(envs.normalized_score(args.env, r.returns)),
                "median_step_seconds": float(np.median(r.step_seconds))}
@@ -307,6 +318,7 @@ def main(argv=None) -> int:
         "dt": part_dt,
         "ea_host": lambda: host_episode("ensemble_action", ea, args.episode_steps),
         "dd_host": lambda: host_episode("dd", dd, args.dd_episode_steps or args.episode_steps),
+        "ea_split": lambda: host_episode("ensemble_action_split", None, args.episode_steps),
     }
     for part in parts:
         run_part[part]()

@@ -105,14 +105,17 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     ro = tmp_path / "random_obs.npy"
     np.save(ro, np.random.default_rng(0).normal(size=(10, 4, 11)).astype(np.float32))
     assert timing.main(["--dim", "8", "--K", "3", "--horizon", "8", "--episode-steps", "20", "--chunk", "10",
-                        "--table-steps", "10", "--parts", "ea_episode,ea_host", "--episode-timing", "whole",
+                        "--table-steps", "10", "--parts", "ea_episode,ea_host,ea_split", "--episode-timing", "whole",
                         "--delta", "1e9", "--random-obs", str(ro), "--out", str(out)]) == 0
     rows = json.loads((out / "episode_timing.json").read_text())
     assert {r["sample_dtype"] for r in rows} == {"float32"}  # bf16 sampling: test_diffusion (bf16 is slow on CPU)
     # no Figure 3 pieces, so no second compile; then the same episode rule on the host's MuJoCo C
-    assert [r["timed_as"] for r in rows] == ["one call", "host env, one jitted policy call per step"]
-    host = rows[1]
+    assert [r["timed_as"] for r in rows] == ["one call", "host env, one jitted policy call per step",
+                                             "host env, decision on the host CPU, sampler on the device"]
+    host, split = rows[1], rows[2]
     assert host["env_backend"] == "mujoco-c (host)" and host["episode_length"] == 20 and host["replans"] == 3
+    assert split["method"] == "ensemble_action_split" and split["episode_length"] == 20 and split["replans"] == 3
+    assert split["episode_return"] == pytest.approx(host["episode_return"], rel=1e-4)  # the same episode
     row = rows[0]
     assert {"env", "method", "steps", "seconds", "compile_seconds", "replans", "unet_params", "device"} <= set(row)
     assert row["method"] == "ensemble_action" and row["steps"] == 20 and row["episode_length"] == 20
