@@ -43,7 +43,7 @@ def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: in
     policy, params = planner_from_models(models, "ensemble_action", chunk_fractions=chunk_fractions)
     run = functools.partial(grid_rollout, envs.make(env_name), policy, params, deltas, episodes, steps, seed,
                             chunk_steps=chunk_steps)
-    res = run_with_bar(run, (), steps, "rollout", progress)
+    res = run_with_bar(run, (), steps, "rollout", progress, log_lines=True)
     shape = (len(deltas), episodes)
     ps = res.policy_state
     return {

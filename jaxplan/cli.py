@@ -28,10 +28,23 @@ non_negative_int = _bounded_int(0)
 """argparse `type=` for counts where 0 means "off": an int >= 0."""
 
 
-def run_with_bar(run: Callable[..., Any], args: tuple, steps: int, desc: str, progress: bool) -> Any:
-    """`run(*args, progress=bar.update)` under a tqdm bar of `steps` env steps, blocked until done."""
+def run_with_bar(run: Callable[..., Any], args: tuple, steps: int, desc: str, progress: bool, log_lines: bool = False) -> Any:
+    """`run(*args, progress=bar.update)` under a tqdm bar of `steps` env steps, blocked until done.
+
+    Without the bar, `log_lines` prints one plain line per reported piece instead (for logs: a run
+    cut short by a time limit still shows how far it got)."""
+    import time
+
     import jax
     import tqdm
 
     with tqdm.tqdm(total=steps, unit="step", desc=desc, disable=not progress, file=sys.stdout) as bar:
-        return jax.block_until_ready(run(*args, progress=bar.update))
+        if progress or not log_lines:
+            return jax.block_until_ready(run(*args, progress=bar.update))
+        t0, done = time.perf_counter(), [0]
+
+        def line(n: int) -> None:
+            done[0] += n
+            print(f"{desc}: {done[0]}/{steps} env steps at {time.perf_counter() - t0:.0f} s", flush=True)
+
+        return jax.block_until_ready(run(*args, progress=line))

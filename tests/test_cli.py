@@ -147,6 +147,9 @@ def test_run_with_bar_counts_the_pieces_it_is_told_of_and_returns_the_result(cap
     bar = capsys.readouterr().out
     assert "pieces" in bar and "7/7" in bar
     assert run_with_bar(run, (2,), 7, "quiet", progress=False)["y"] == 3 and "quiet" not in capsys.readouterr().out
+    assert run_with_bar(run, (2,), 7, "logged", progress=False, log_lines=True)["y"] == 3
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split(" at ")[0] for ln in lines] == ["logged: 3/7 env steps", "logged: 7/7 env steps"]
 
 
 def test_evaluate_grid_chooses_on_validation_episodes_only():
