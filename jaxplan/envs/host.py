@@ -12,7 +12,7 @@ episode's own decision, so a step without a plan runs no denoiser here either.
 from __future__ import annotations
 
 import time
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +33,7 @@ class HostEpisode(NamedTuple):
     seconds: float  # wall-clock of the steps (compile excluded)
     compile_seconds: float  # the first, compiling calls of init and step (another observation)
     step_seconds: np.ndarray  # [length] wall-clock of each step: policy call + env step
-    policy_state: Any  # the policy's final state (a batch of one)
+    policy_state: Any  # the policy's final state (a batch of one); None from drive_episode
 
 
 def make_gym_env(name: str, terminate_when_unhealthy: bool = True):
@@ -49,36 +49,34 @@ def make_gym_env(name: str, terminate_when_unhealthy: bool = True):
         return gym.make(GYMNASIUM_IDS[name], terminate_when_unhealthy=terminate_when_unhealthy).unwrapped
 
 
-def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int = 0) -> HostEpisode:
-    """Run one episode of at most `steps` steps: the jitted policy acts, `gym_env` steps on the host."""
+Actor = Callable[[np.ndarray, int], Any]  # (observation [1, D], step index) -> action [1, A]
+
+
+def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, seed: int = 0) -> HostEpisode:
+    """Step `gym_env` for at most `steps` steps with the actor `start(first observation)` returns.
+
+    The actor is first built and called once on the first observation of seed + 1000 (compiling
+    what it calls: `compile_seconds`), then built afresh for the timed episode of `seed`. The
+    result's `policy_state` is None: the caller reads its actor's own state.
+    """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    init = jax.jit(policy.init)
-
-    @jax.jit
-    def step(params, st, obs, key, t):  # one key per step, derived on the device from the step index
-        return policy.step(params, st, obs, jnp.ones((1,), bool), jax.random.fold_in(key, t)[None])
-
-    key_init, key_steps = jax.random.split(jax.random.PRNGKey(seed))
-    init_keys = jax.random.split(key_init, 1)
 
     def obs_of(o) -> np.ndarray:
         return np.asarray(o, np.float32)[None]
 
-    t0 = time.perf_counter()  # compile both functions on an observation of another seed
+    t0 = time.perf_counter()
     obs, _ = gym_env.reset(seed=seed + 1000)
-    st = init(params, obs_of(obs), init_keys)
-    np.asarray(step(params, st, obs_of(obs), key_steps, np.int32(0))[0])
+    np.asarray(start(obs_of(obs))(obs_of(obs), 0))
     compile_s = time.perf_counter() - t0
 
     obs, _ = gym_env.reset(seed=seed)
-    st = jax.block_until_ready(init(params, obs_of(obs), init_keys))
+    act = start(obs_of(obs))
     times, ret, terminated, n = [], 0.0, False, 0
     t_start = time.perf_counter()
     for t in range(steps):
         t_step = time.perf_counter()
-        a, st = step(params, st, obs_of(obs), key_steps, np.int32(t))
-        action = np.asarray(a[0], np.float64)  # waits for the device
+        action = np.asarray(act(obs_of(obs), t)[0], np.float64)  # waits for the device
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"the policy returned a non-finite action at step {t}: {action}")
         obs, reward, terminated, _, _ = gym_env.step(action)
@@ -88,5 +86,29 @@ def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int
         if terminated:
             break
     seconds = time.perf_counter() - t_start
-    jax.block_until_ready(st)
-    return HostEpisode(ret, n, bool(terminated), not terminated and n == steps, seconds, compile_s, np.asarray(times), st)
+    return HostEpisode(ret, n, bool(terminated), not terminated and n == steps, seconds, compile_s, np.asarray(times), None)
+
+
+def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int = 0) -> HostEpisode:
+    """Run one episode of at most `steps` steps: the jitted policy acts, `gym_env` steps on the host."""
+    init = jax.jit(policy.init)
+
+    @jax.jit
+    def step(params, st, obs, key, t):  # one key per step, derived on the device from the step index
+        return policy.step(params, st, obs, jnp.ones((1,), bool), jax.random.fold_in(key, t)[None])
+
+    key_init, key_steps = jax.random.split(jax.random.PRNGKey(seed))
+    init_keys = jax.random.split(key_init, 1)
+    state = {}
+
+    def start(obs: np.ndarray) -> Actor:
+        state["st"] = jax.block_until_ready(init(params, obs, init_keys))
+
+        def act(obs: np.ndarray, t: int):
+            a, state["st"] = step(params, state["st"], obs, key_steps, np.int32(t))
+            return a
+
+        return act
+
+    ep = drive_episode(gym_env, start, steps, seed)
+    return ep._replace(policy_state=jax.block_until_ready(state["st"]))

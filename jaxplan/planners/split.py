@@ -13,14 +13,13 @@ counters as `make_planner`'s B = 1 step, so on one device both give the same epi
 
 from __future__ import annotations
 
-import time
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.envs.host import HostEpisode
+from jaxplan.envs.host import HostEpisode, drive_episode
 from jaxplan.nets.ensemble import EnsembleConfig
 from jaxplan.planners.ensemble_action import PlannerConfig, PlannerParams, PlannerState, plan_action
 
@@ -67,9 +66,7 @@ def run_split_episode(
 
     Keys, thresholds and counters are those of `run_host_episode` with `make_planner`'s policy.
     """
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
-    if not np.isscalar(delta) and np.ndim(delta) != 0:
+    if np.ndim(delta) != 0:
         raise ValueError(f"a split episode takes one scalar threshold, got shape {np.shape(delta)}")
     h = planner.config.horizon
     on_cpu = lambda x: jax.device_put(x, planner.decide_device)  # noqa: E731
@@ -79,57 +76,37 @@ def run_split_episode(
     _, key_steps = jax.random.split(jax.random.PRNGKey(seed))  # as run_host_episode
     key_steps = on_acc(key_steps)
     delta = np.float32(delta)
-    one = np.ones((1,), np.int32)  # host arrays follow the committed weights onto their device
+    st = {}  # the episode's plan, index in it, replans and last uncertainty
 
-    def obs_of(o) -> np.ndarray:
-        return np.asarray(o, np.float32)[None]
+    def start(obs: np.ndarray):
+        st.update(plan=jnp.zeros((1, h, obs.shape[1]), jnp.float32), index=h, replans=0, last_u=0.0)
 
-    def new_plan(obs: np.ndarray, t: int):
-        plan = on_cpu(planner.replan(unet, dnorm, key_steps, np.int32(t), obs))
-        action, u = planner.decide(ens, enorm, obs, plan, one)
-        return plan, action, u
+        def act(obs: np.ndarray, t: int):
+            # Host arrays (obs, index) follow the committed weights onto their device.
+            index = np.full((1,), st["index"], np.int32)
+            need = st["index"] >= h
+            if not need:
+                action, u = planner.decide(ens, enorm, obs, st["plan"], index)
+                need = not (float(np.asarray(u)[0]) < delta)  # NaN u also replans
+            if need:
+                st["plan"] = on_cpu(planner.replan(unet, dnorm, key_steps, np.int32(t), obs))
+                st["index"], st["replans"] = 1, st["replans"] + 1
+                action, u = planner.decide(ens, enorm, obs, st["plan"], np.ones((1,), np.int32))
+            st["index"], st["last_u"] = st["index"] + 1, float(np.asarray(u)[0])
+            return action
 
-    t0 = time.perf_counter()  # compile both halves on an observation of another seed
-    obs, _ = gym_env.reset(seed=seed + 1000)
-    o = obs_of(obs)
-    plan, action, _ = new_plan(o, 0)
-    np.asarray(planner.decide(ens, enorm, o, plan, np.full((1,), 2, np.int32))[0])
-    np.asarray(action)
-    compile_s = time.perf_counter() - t0
+        return act
 
-    obs, _ = gym_env.reset(seed=seed)
-    plan, index, replans, last_u = None, h, 0, 0.0
-    times, ret, terminated, n = [], 0.0, False, 0
-    t_start = time.perf_counter()
-    for t in range(steps):
-        t_step = time.perf_counter()
-        o = obs_of(obs)
-        need = index >= h
-        if not need:
-            action, u = planner.decide(ens, enorm, o, plan, np.full((1,), index, np.int32))
-            u_host = float(np.asarray(u)[0])
-            need = not (u_host < delta)  # NaN u also replans
-        if need:
-            plan, action, u = new_plan(o, t)
-            index, replans, u_host = 1, replans + 1, float(np.asarray(u)[0])
-        act = np.asarray(action[0], np.float64)
-        if not np.all(np.isfinite(act)):
-            raise FloatingPointError(f"the policy returned a non-finite action at step {t}: {act}")
-        obs, reward, terminated, _, _ = gym_env.step(act)
-        times.append(time.perf_counter() - t_step)
-        index, last_u, ret, n = index + 1, u_host, ret + float(reward), t + 1
-        if terminated:
-            break
-    seconds = time.perf_counter() - t_start
+    ep = drive_episode(gym_env, start, steps, seed)
     i32 = lambda v: jnp.full((1,), v, jnp.int32)  # noqa: E731
     state = PlannerState(
-        plan=jnp.zeros((1, h, o.shape[1]), jnp.float32) if plan is None else plan,
-        index=i32(index),
+        plan=st["plan"],
+        index=i32(st["index"]),
         delta=jnp.full((1,), delta, jnp.float32),
-        steps=i32(n),
-        replans=i32(replans),
-        last_u=jnp.full((1,), last_u, jnp.float32),
-        sampler_calls=jnp.asarray(replans, jnp.int32),
-        sampler_rows=jnp.asarray(replans, jnp.int32),
+        steps=i32(ep.length),
+        replans=i32(st["replans"]),
+        last_u=jnp.full((1,), st["last_u"], jnp.float32),
+        sampler_calls=jnp.asarray(st["replans"], jnp.int32),
+        sampler_rows=jnp.asarray(st["replans"], jnp.int32),
     )
-    return HostEpisode(ret, n, bool(terminated), not terminated and n == steps, seconds, compile_s, np.asarray(times), state)
+    return ep._replace(policy_state=state)
