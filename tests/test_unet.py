@@ -91,13 +91,64 @@ def test_default_down_up_lengths():
 
 
 @pytest.mark.parametrize("length", [25, 50])
-def test_upsample_doubles_exactly(length):
+def test_upsample_is_the_transposed_convolution(length):
+    """The up path's nn.Conv(input_dilation=2) computes what nn.ConvTranspose did, with its params."""
     import flax.linen as nn
 
     up = nn.ConvTranspose(4, (4,), strides=(2,), padding=((2, 2),))
-    x = jnp.zeros((1, length, 4))
-    out = jax.eval_shape(lambda: up.init_with_output(jax.random.key(0), x)[0])
-    assert out.shape == (1, 2 * length, 4)
+    same = nn.Conv(4, (4,), input_dilation=(2,), padding=((2, 2),))
+    x = jax.random.normal(jax.random.key(0), (2, length, 3))
+    variables = up.init(jax.random.key(1), x)
+    out = up.apply(variables, x)
+    assert out.shape == (2, 2 * length, 4)
+    np.testing.assert_allclose(same.apply(variables, x), out, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "k, stride, padding, lhs_dil, rhs_dil",
+    [(5, 1, "SAME", 1, 1), (1, 1, "SAME", 1, 1), (3, 2, ((1, 1),), 1, 1), (4, 1, ((2, 2),), 2, 1),
+     (3, 1, "VALID", 1, 2), (4, 2, "SAME", 1, 1)],
+)
+def test_conv1d_as_matmul_matches_lax(k, stride, padding, lhs_dil, rhs_dil):
+    from jax import lax
+
+    from jaxplan.nets.conv import conv1d_as_matmul
+
+    x = jax.random.normal(jax.random.key(0), (2, 13, 6))
+    w = jax.random.normal(jax.random.key(1), (k, 6, 5))
+    dn = lax.conv_dimension_numbers(x.shape, w.shape, ("NWC", "WIO", "NWC"))
+    args = ((stride,), padding)
+    kw = dict(lhs_dilation=(lhs_dil,), rhs_dilation=(rhs_dil,), dimension_numbers=dn,
+              precision=lax.Precision.HIGHEST)
+    want = lax.conv_general_dilated(x, w, *args, **kw)
+    got = conv1d_as_matmul(x, w, *args, **kw)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_conv1d_as_matmul_refuses_what_it_does_not_compute():
+    from jaxplan.nets.conv import conv1d_as_matmul
+
+    with pytest.raises(ValueError, match="1-D"):
+        conv1d_as_matmul(jnp.zeros((1, 4, 4, 2)), jnp.zeros((3, 3, 2, 2)), (1, 1), "SAME")
+    with pytest.raises(ValueError, match="grouped"):
+        conv1d_as_matmul(jnp.zeros((1, 4, 2)), jnp.zeros((3, 1, 2)), (1,), "SAME", feature_group_count=2)
+    with pytest.raises(ValueError, match="channels"):
+        conv1d_as_matmul(jnp.zeros((1, 4, 3)), jnp.zeros((3, 2, 2)), (1,), "SAME")
+    with pytest.raises(ValueError, match="conv_impl"):
+        make_unet(TINY, conv_impl="cudnn")
+
+
+def test_matmul_convolutions_give_the_same_unet(tiny):
+    """conv_impl="matmul" runs the same parameters to the same noise prediction as "xla"."""
+    _, params, apply = tiny
+    x = jax.random.normal(jax.random.key(3), (2, TINY.horizon, TINY.obs_dim))
+    args = (x, jnp.array([1, 4]), jnp.full((2, 1), 0.5), jnp.array([1.0, 0.0]))
+    matmul = make_unet(TINY, conv_impl="matmul")
+    shapes = jax.eval_shape(matmul.init, jax.random.key(0))
+    assert jax.tree.map(lambda a: a.shape, shapes) == jax.tree.map(lambda a: a.shape, params)
+    with jax.default_matmul_precision("highest"):
+        np.testing.assert_allclose(matmul.apply(params, *args), apply(params, *args), rtol=1e-4, atol=1e-5)
 
 
 def test_default_param_count():

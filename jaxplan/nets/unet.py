@@ -16,7 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxplan.nets.conv import conv1d_as_matmul
+
 Params = Any
+
+# How the U-Net's convolutions are computed (the parameters are the same either way):
+# "xla" is lax.conv_general_dilated (cuDNN on the GPU), "matmul" one GEMM per convolution (nets/conv.py).
+CONV_IMPLS = {"xla": None, "matmul": conv1d_as_matmul}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,10 +103,11 @@ class Conv1dBlock(nn.Module):
     features: int
     kernel_size: int
     groups: int
+    conv: Optional[Callable[..., jax.Array]] = None  # None: lax.conv_general_dilated
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        x = nn.Conv(self.features, (self.kernel_size,), padding="SAME")(x)
+        x = nn.Conv(self.features, (self.kernel_size,), padding="SAME", conv_general_dilated=self.conv)(x)
         # epsilon 1e-5 matches torch.nn.GroupNorm used by the reference code.
         x = nn.GroupNorm(num_groups=self.groups, epsilon=1e-5)(x)
         return mish(x)
@@ -112,14 +119,15 @@ class ResidualTemporalBlock(nn.Module):
     features: int
     kernel_size: int
     groups: int
+    conv: Optional[Callable[..., jax.Array]] = None  # None: lax.conv_general_dilated
 
     @nn.compact
     def __call__(self, x: jax.Array, emb: jax.Array) -> jax.Array:
-        out = Conv1dBlock(self.features, self.kernel_size, self.groups)(x)
+        out = Conv1dBlock(self.features, self.kernel_size, self.groups, self.conv)(x)
         # [B, E] -> [B, 1, C]: the embedding is broadcast over the time axis.
         out = out + nn.Dense(self.features)(mish(emb))[:, None, :]
-        out = Conv1dBlock(self.features, self.kernel_size, self.groups)(out)
-        res = x if x.shape[-1] == self.features else nn.Conv(self.features, (1,))(x)
+        out = Conv1dBlock(self.features, self.kernel_size, self.groups, self.conv)(out)
+        res = x if x.shape[-1] == self.features else nn.Conv(self.features, (1,), conv_general_dilated=self.conv)(x)
         return out + res
 
 
@@ -127,6 +135,7 @@ class TemporalUnet(nn.Module):
     """Decision Diffuser U-Net: eps_theta(x_k, k, returns) over state windows x [B, H, obs_dim]."""
 
     config: UnetConfig
+    conv_impl: str = "xla"  # a key of CONV_IMPLS
 
     @nn.compact
     def __call__(
@@ -149,6 +158,7 @@ class TemporalUnet(nn.Module):
         """
         cfg = self.config
         dim = cfg.dim
+        conv = CONV_IMPLS[self.conv_impl]
         t = jnp.broadcast_to(jnp.asarray(t), x.shape[:1])
         emb = sinusoidal_embedding(t, dim)
         emb = nn.Dense(4 * dim, name="time_mlp_0")(emb)
@@ -165,7 +175,7 @@ class TemporalUnet(nn.Module):
             emb = jnp.concatenate([emb, r], axis=-1)
 
         def block(c: int, name: str) -> ResidualTemporalBlock:
-            return ResidualTemporalBlock(c, cfg.kernel_size, cfg.groups, name=name)
+            return ResidualTemporalBlock(c, cfg.kernel_size, cfg.groups, conv, name=name)
 
         channels = cfg.channels
         levels = len(channels)
@@ -176,7 +186,7 @@ class TemporalUnet(nn.Module):
             skips.append(x)
             if i < levels - 1:
                 # torch Conv1d(k=3, stride=2, padding=1): L -> ceil(L / 2).
-                x = nn.Conv(c, (3,), strides=(2,), padding=((1, 1),), name=f"down{i}_downsample")(x)
+                x = nn.Conv(c, (3,), strides=(2,), padding=((1, 1),), conv_general_dilated=conv, name=f"down{i}_downsample")(x)
 
         x = block(channels[-1], "mid_res0")(x, emb)
         x = block(channels[-1], "mid_res1")(x, emb)
@@ -188,11 +198,15 @@ class TemporalUnet(nn.Module):
             x = block(c_in, f"up{j}_res0")(x, emb)
             x = block(c_in, f"up{j}_res1")(x, emb)
             # torch ConvTranspose1d(k=4, stride=2, padding=1) == lax padding (k-1-p)=2 per side on
-            # the dilated input: output length exactly 2L.
-            x = nn.ConvTranspose(c_in, (4,), strides=(2,), padding=((2, 2),), name=f"up{j}_upsample")(x)
+            # the input dilated by 2: output length exactly 2L. Written as the convolution that
+            # nn.ConvTranspose (lax.conv_transpose) computes, same kernel [4, C, C] and bias, so that
+            # `conv` reaches it too.
+            x = nn.Conv(
+                c_in, (4,), input_dilation=(2,), padding=((2, 2),), conv_general_dilated=conv, name=f"up{j}_upsample"
+            )(x)
 
-        x = Conv1dBlock(dim, cfg.kernel_size, cfg.groups, name="final_block")(x)
-        return nn.Conv(cfg.obs_dim, (1,), name="final_conv")(x)
+        x = Conv1dBlock(dim, cfg.kernel_size, cfg.groups, conv, name="final_block")(x)
+        return nn.Conv(cfg.obs_dim, (1,), conv_general_dilated=conv, name="final_conv")(x)
 
 
 class UnetNetwork(NamedTuple):
@@ -203,16 +217,20 @@ class UnetNetwork(NamedTuple):
     module: TemporalUnet
 
 
-def make_unet(config: UnetConfig) -> UnetNetwork:
+def make_unet(config: UnetConfig, conv_impl: str = "xla") -> UnetNetwork:
     """Builds the U-Net.
 
     Args:
       config: the U-Net configuration.
+      conv_impl: how convolutions are computed, "xla" (lax.conv_general_dilated) or "matmul" (one
+        GEMM each, nets/conv.py); the parameters are the same arrays either way.
     Returns:
       UnetNetwork with `init(rng) -> params` (a flax variables dict) and
       `apply(params, x, t, returns, keep_mask) -> eps` [B, H, obs_dim].
     """
-    module = TemporalUnet(config)
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"make_unet: conv_impl must be one of {sorted(CONV_IMPLS)} (got {conv_impl!r}).")
+    module = TemporalUnet(config, conv_impl)
 
     def init(rng: jax.Array) -> Params:
         x, t, r, m = dummy_unet_inputs(config, batch=1)

@@ -1,0 +1,88 @@
+"""1-D convolution as one matrix product (im2col), a drop-in for ``lax.conv_general_dilated``.
+
+At one episode (B = 1, a 2-row guided U-Net call) XLA's GPU convolutions leave most of the card idle:
+session 13 measured 88.6 ms per 100-step plan on an H100, 45x its FLOP floor, with or without
+bfloat16 and CUDA graphs. Written as a single [B * L_out, k * C_in] x [k * C_in, C_out] product, a
+convolution becomes a GEMM that XLA's GEMM autotuner (cuBLAS or Triton, split-K included) can spread
+over the card. ``make_unet(config, conv_impl="matmul")`` uses it for every convolution of the U-Net;
+the parameters are the same arrays as with ``"xla"``, so any checkpoint runs under either.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional, Sequence, Union
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+Padding = Union[str, Sequence[tuple[int, int]]]
+
+
+def _one(v: Optional[Sequence[int]]) -> int:
+    """The single entry of a 1-D stride/dilation argument (None means 1)."""
+    if v is None:
+        return 1
+    (v,) = tuple(v)
+    return int(v)
+
+
+def dilate_1d(x: jax.Array, factor: int) -> jax.Array:
+    """Inserts factor - 1 zeros between neighbours along axis 1: [B, L, C] -> [B, (L - 1) * factor + 1, C]."""
+    if factor == 1:
+        return x
+    b, n, c = x.shape
+    return jnp.zeros((b, (n - 1) * factor + 1, c), x.dtype).at[:, ::factor].set(x)
+
+
+def conv1d_as_matmul(
+    lhs: jax.Array,
+    rhs: jax.Array,
+    window_strides: Sequence[int],
+    padding: Padding,
+    lhs_dilation: Optional[Sequence[int]] = None,
+    rhs_dilation: Optional[Sequence[int]] = None,
+    dimension_numbers: Any = None,
+    feature_group_count: int = 1,
+    batch_group_count: int = 1,
+    precision: Any = None,
+    preferred_element_type: Any = None,
+) -> jax.Array:
+    """``lax.conv_general_dilated`` for 1-D NWC inputs and WIO kernels, computed as one dot_general.
+
+    Args follow ``lax.conv_general_dilated`` (flax's ``nn.Conv`` passes them so); input dilation is
+    applied by inserting zeros. Raises ValueError for what it does not cover (other ranks or
+    layouts, grouped convolutions) rather than computing something else.
+    """
+    if lhs.ndim != 3 or rhs.ndim != 3:
+        raise ValueError(f"conv1d_as_matmul: 1-D convolutions only (lhs {lhs.shape}, rhs {rhs.shape}).")
+    if feature_group_count != 1 or batch_group_count != 1:
+        raise ValueError("conv1d_as_matmul: grouped convolutions are not supported.")
+    if dimension_numbers is not None:
+        nwc = lax.conv_dimension_numbers(lhs.shape, rhs.shape, ("NWC", "WIO", "NWC"))
+        if lax.conv_dimension_numbers(lhs.shape, rhs.shape, dimension_numbers) != nwc:
+            raise ValueError(f"conv1d_as_matmul: NWC / WIO layout only (got {dimension_numbers}).")
+    k, c_in, c_out = rhs.shape
+    if lhs.shape[-1] != c_in:
+        raise ValueError(f"conv1d_as_matmul: input has {lhs.shape[-1]} channels, kernel expects {c_in}.")
+    stride, rate = _one(window_strides), _one(rhs_dilation)
+    x = dilate_1d(lhs, _one(lhs_dilation))
+    span = (k - 1) * rate + 1  # the dilated kernel's width
+    if isinstance(padding, str):
+        (pad,) = lax.padtype_to_pads((x.shape[1],), (span,), (stride,), padding)
+    else:
+        (pad,) = tuple(tuple(p) for p in padding)
+    x = jnp.pad(x, ((0, 0), tuple(pad), (0, 0)))
+    n_out = (x.shape[1] - span) // stride + 1
+    if n_out < 1:
+        raise ValueError(f"conv1d_as_matmul: kernel span {span} exceeds the padded length {x.shape[1]}.")
+    last = (n_out - 1) * stride + 1
+    # [B, n_out, k * c_in]: tap j's shifted view of the input, taps side by side (j major, as the kernel).
+    cols = jnp.concatenate([x[:, j * rate : j * rate + last : stride] for j in range(k)], axis=-1)
+    return lax.dot_general(
+        cols,
+        rhs.reshape(k * c_in, c_out),
+        (((2,), (0,)), ((), ())),
+        precision=precision,
+        preferred_element_type=preferred_element_type,
+    )
