@@ -10,6 +10,8 @@ Measures, on the default device:
   - the sampling floor: FLOPs per plan (unet_forward_flops x NFE x B) / measured matmul rate;
   - one denoiser call (U-Net forward) at --forward-rows rows: latency and achieved TFLOP/s, to find
     the row counts where the convolutions leave the matmul rate (part "forward");
+  - sampling and forward rows per --conv-impls: "xla" (lax convolutions, cuDNN on the GPU) and/or
+    "matmul" (each convolution one GEMM, jaxplan/nets/conv.py), same parameters;
   - the loss after the same number of steps in float32 and in bfloat16 (same init, data, rng).
 Training data are synthetic smooth episodes (only speed is measured; --dataset FILE uses real data).
 
@@ -32,7 +34,7 @@ import numpy as np
 from jaxplan.cli import positive_int
 from jaxplan.data import Dataset, fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
-from jaxplan.nets import count_params, dummy_unet_inputs, make_unet, unet_forward_flops
+from jaxplan.nets import CONV_IMPLS, count_params, dummy_unet_inputs, make_unet, unet_forward_flops
 from jaxplan.provenance import device_name
 from jaxplan.training import (
     DiffuserTrainConfig,
@@ -128,6 +130,8 @@ def main() -> None:
     p.add_argument("--sample-batches", type=positive_int, nargs="+", default=[1, 100], help="plan-sampling batch sizes")
     p.add_argument("--forward-rows", type=positive_int, nargs="+", default=[2, 20, 100, 200, 400, 2000],
                    help="rows per timed U-Net forward (a guided plan step of B episodes has 2B rows)")
+    p.add_argument("--conv-impls", nargs="+", default=["xla"], choices=sorted(CONV_IMPLS),
+                   help="how the U-Net's convolutions are computed in the sampling and forward rows")
     args = p.parse_args()
     parts = set(args.parts.split(","))
     known = {"diffusion", "ensemble", "sampling", "forward"}
@@ -200,8 +204,7 @@ def main() -> None:
     result["unet_forward_flops_b1"] = flops_fwd
     scfg = SamplerConfig(horizon=ucfg.horizon, obs_dim=ucfg.obs_dim, steps=dd_base.diffusion_steps)
     nfe = nfe_per_plan(scfg)
-    net = make_unet(ucfg)
-    params = net.init(jax.random.key(0))
+    params = make_unet(ucfg).init(jax.random.key(0))  # the same arrays under every conv_impl
     def rate_of(dtype: str) -> float:  # the matmul rate a dtype's convs and matmuls can reach
         return result["matmul_flops_per_s"]["bfloat16" if dtype == "bfloat16" else "float32_default"]
 
@@ -210,16 +213,23 @@ def main() -> None:
         print(f"{part} {key}: {json.dumps(row)}", flush=True)
         save()
 
+    def variants():  # (key suffix, conv_impl, dtype, U-Net apply)
+        for impl in args.conv_impls:
+            for dtype in args.dtypes:
+                yield f"_{dtype}" + ("" if impl == "xla" else f"_{impl}"), impl, dtype, make_unet(ucfg, impl).apply
+
     result["sampling"] = {}
-    for dtype in args.dtypes if "sampling" in parts else ():
-        sample = jax.jit(make_sampler(mixed_precision(net.apply, dtype), make_schedule(scfg.steps), scfg))
+    for suffix, impl, dtype, apply_fn in variants() if "sampling" in parts else ():
+        sample = jax.jit(make_sampler(mixed_precision(apply_fn, dtype), make_schedule(scfg.steps), scfg))
         p_cast = cast_floating(params, jnp.dtype(dtype))  # cast once, outside the K-step scan
         for b in args.sample_batches:
             obs = jnp.zeros((b, ucfg.obs_dim), jnp.float32)
             lat = float(np.median(timed(lambda: sample(p_cast, jax.random.key(1), obs, 0.9), repeats)))
             flops = None if flops_fwd is None else flops_fwd * nfe * b
             floor = None if flops is None else flops / rate_of(dtype)
-            record("sampling", f"b{b}_{dtype}", {
+            record("sampling", f"b{b}{suffix}", {
+                "dtype": dtype,
+                "conv_impl": impl,
                 "latency_s": lat,
                 "nfe_per_plan": nfe,
                 "flops_per_plan": flops,
@@ -228,8 +238,8 @@ def main() -> None:
             })
 
     result["forward"] = {}
-    for dtype in args.dtypes if "forward" in parts else ():
-        apply = jax.jit(mixed_precision(net.apply, dtype))
+    for suffix, impl, dtype, apply_fn in variants() if "forward" in parts else ():
+        apply = jax.jit(mixed_precision(apply_fn, dtype))
         p_cast = cast_floating(params, jnp.dtype(dtype))
         for rows in args.forward_rows:
             inputs = dummy_unet_inputs(ucfg, rows)
@@ -238,7 +248,9 @@ def main() -> None:
             compile_s = time.perf_counter() - t0
             lat = float(np.median(timed(lambda: apply(p_cast, *inputs), repeats)))
             achieved = None if flops_fwd is None else flops_fwd * rows / lat
-            record("forward", f"r{rows}_{dtype}", {
+            record("forward", f"r{rows}{suffix}", {
+                "dtype": dtype,
+                "conv_impl": impl,
                 "latency_s": lat,
                 "first_call_s": compile_s,
                 "flops_per_s": achieved,
@@ -276,23 +288,28 @@ def markdown(r: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        f"| sampling (K = {r['sampling_steps']}, guided) | dtype | latency | FLOPs / plan | floor | latency / floor |",
-        "|---|---|---|---|---|---|",
+        f"| sampling (K = {r['sampling_steps']}, guided) | dtype | convolutions | latency | FLOPs / plan | floor | latency / floor |",
+        "|---|---|---|---|---|---|---|",
     ]
     for key, v in r.get("sampling", {}).items():
-        b, dtype = key.split("_", 1)
+        b, dtype = key.split("_")[0], v.get("dtype", key.split("_", 1)[1])
         fl = "n/a" if v["flops_per_plan"] is None else f"{v['flops_per_plan'] / 1e9:.3g} GFLOP"
         floor = "n/a" if v["floor_s"] is None else f"{v['floor_s'] * 1e3:.2f} ms"
         ratio = "n/a" if v["latency_over_floor"] is None else f"{v['latency_over_floor']:.1f}x"
-        lines.append(f"| B = {b[1:]} | {dtype} | {v['latency_s'] * 1e3:.1f} ms | {fl} | {floor} | {ratio} |")
+        lines.append(
+            f"| B = {b[1:]} | {dtype} | {v.get('conv_impl', 'xla')} | {v['latency_s'] * 1e3:.1f} ms | {fl} | {floor} | {ratio} |"
+        )
     if r.get("forward"):
-        lines += ["", "| one U-Net forward, rows | dtype | latency | TFLOP/s | of the matmul rate | first call s |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["", "| one U-Net forward, rows | dtype | convolutions | latency | TFLOP/s | of the matmul rate | first call s |",
+                  "|---|---|---|---|---|---|---|"]
         for key, v in r["forward"].items():
-            rows, dtype = key.split("_", 1)
+            rows, dtype = key.split("_")[0], v.get("dtype", key.split("_", 1)[1])
             tf = "n/a" if v["flops_per_s"] is None else f"{v['flops_per_s'] / 1e12:.3g}"
             frac = "n/a" if v["fraction_of_matmul_rate"] is None else f"{v['fraction_of_matmul_rate']:.0%}"
-            lines.append(f"| {rows[1:]} | {dtype} | {v['latency_s'] * 1e3:.2f} ms | {tf} | {frac} | {v['first_call_s']:.1f} |")
+            lines.append(
+                f"| {rows[1:]} | {dtype} | {v.get('conv_impl', 'xla')} | {v['latency_s'] * 1e3:.2f} ms | {tf} | {frac} | "
+                f"{v['first_call_s']:.1f} |"
+            )
     return "\n".join(lines) + "\n"
 
 

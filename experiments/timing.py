@@ -41,7 +41,7 @@ import jaxplan.envs as envs
 from jaxplan.cli import non_negative_int, positive_int
 from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
-from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
+from jaxplan.nets import CONV_IMPLS, EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
 from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
 from jaxplan.planners.dt import DTParams, RewardInObs, TARGET_RETURNS, make_dt_policy
@@ -79,7 +79,7 @@ def build_planner_parts(args, env):
         params = PlannerParams(make_unet(ucfg).init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
         steps_k, weights = args.K, "random (untrained)"
     scfg = SamplerConfig(horizon=ucfg.horizon, obs_dim=d, steps=steps_k)
-    denoise = make_unet(ucfg).apply
+    denoise = make_unet(ucfg, args.conv_impl).apply  # the parameters are the same under every conv_impl
     if args.sample_dtype != "float32":  # convs and matmuls on bf16 operands; the U-Net cast once, here
         denoise = mixed_precision(denoise, args.sample_dtype)
         params = params._replace(unet=cast_floating(params.unet, jnp.dtype(args.sample_dtype)))
@@ -191,6 +191,8 @@ def main(argv=None) -> int:
     ap.add_argument("--save-random-obs", help="write that rollout's observations to this .npy and exit")
     ap.add_argument("--sample-dtype", default="float32", choices=("float32", "bfloat16"),
                     help="the denoiser's compute dtype while sampling (bfloat16: mixed precision, float32 norms/activations)")
+    ap.add_argument("--conv-impl", default="xla", choices=sorted(CONV_IMPLS),
+                    help="the U-Net's convolutions: xla (lax, cuDNN on the GPU) or matmul (one GEMM each, jaxplan/nets/conv.py)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/timing")
     args = ap.parse_args(argv)
@@ -227,7 +229,7 @@ def main(argv=None) -> int:
     ea = make_planner(sample, ecfg, pcfg, delta=delta)
     meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
             "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__,
-            "xla_flags": os.environ.get("XLA_FLAGS", ""), "sample_dtype": args.sample_dtype}
+            "xla_flags": os.environ.get("XLA_FLAGS", ""), "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}
     out = {"table2": [], "episode": [], "batched": []}
     curves: dict = {}
 
@@ -250,7 +252,7 @@ def main(argv=None) -> int:
         print(json.dumps(out["table2"][-1]), flush=True)
 
     def episode(name: str, pol, steps: int) -> None:
-        row = {"env": args.env, "method": name, "steps": steps, "unet_params": n_params, "device": dev, "sample_dtype": args.sample_dtype}
+        row = {"env": args.env, "method": name, "steps": steps, "unet_params": n_params, "device": dev, "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}
         if args.episode_timing in ("pieces", "both"):
             comp, curve, carry = run_in_pieces(env, pol, params, steps, args.chunk, args.seed)
             curves[name] = curve
@@ -281,7 +283,7 @@ def main(argv=None) -> int:
                        # one call = one batched denoiser evaluation (both guidance passes); rows count examples
                        "denoiser_calls": int(ps.sampler_calls) * scfg.steps,
                        "denoiser_rows": int(ps.sampler_rows) * pcfg.nfe_per_plan,
-                       "steps": steps, "compile_seconds": comp, "device": dev, "sample_dtype": args.sample_dtype}
+                       "steps": steps, "compile_seconds": comp, "device": dev, "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}
                 out["batched"].append(row)
                 print(json.dumps(row), flush=True)
                 save()
@@ -301,7 +303,7 @@ def main(argv=None) -> int:
         ps = r.policy_state
         row = {"env": args.env, "method": name, "steps": steps, "seconds": r.seconds, "compile_seconds": r.compile_seconds,
                "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "env_backend": "mujoco-c (host)",
-               "sample_dtype": args.sample_dtype,
+               "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl,
                "host_cpu": cpu_name(), "timed_as": timed_as,
                "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length, "episode_return": r.returns,
                "normalized_return": float(envs.normalized_score(args.env, r.returns)),
@@ -331,7 +333,7 @@ def main(argv=None) -> int:
 def markdown(out: dict, meta: dict) -> str:
     """Tables of the three measurements."""
     lines = [f"{meta['env']} on {meta['device']}, {meta['weights']} weights, U-Net {meta['unet_params']:,} params "
-             f"(sampled in {meta.get('sample_dtype', 'float32')}), EA delta {meta['delta']:.5g}.", ""]
+             f"(sampled in {meta.get('sample_dtype', 'float32')}, {meta.get('conv_impl', 'xla')} convolutions), EA delta {meta['delta']:.5g}.", ""]
     if out["table2"]:
         lines += [f"| Table II: {out['table2'][0]['steps']} steps, B = 1 | seconds | compile s | saved NFE |", "|---|---|---|---|"]
         lines += [f"| {r['method']} | {r['seconds']:.3f} | {r['compile_seconds']:.1f} | {r.get('saved_nfe', float('nan')):.3f} |" for r in out["table2"]]

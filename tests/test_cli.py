@@ -106,9 +106,10 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     np.save(ro, np.random.default_rng(0).normal(size=(10, 4, 11)).astype(np.float32))
     assert timing.main(["--dim", "8", "--K", "3", "--horizon", "8", "--episode-steps", "20", "--chunk", "10",
                         "--table-steps", "10", "--parts", "ea_episode,ea_host,ea_split", "--episode-timing", "whole",
-                        "--delta", "1e9", "--random-obs", str(ro), "--out", str(out)]) == 0
+                        "--delta", "1e9", "--random-obs", str(ro), "--conv-impl", "matmul", "--out", str(out)]) == 0
     rows = json.loads((out / "episode_timing.json").read_text())
     assert {r["sample_dtype"] for r in rows} == {"float32"}  # bf16 sampling: test_diffusion (bf16 is slow on CPU)
+    assert {r["conv_impl"] for r in rows} == {"matmul"}  # the U-Net's convolutions as GEMMs (nets/conv.py)
     # no Figure 3 pieces, so no second compile; then the same episode rule on the host's MuJoCo C
     assert [r["timed_as"] for r in rows] == ["one call", "host env, one jitted policy call per step",
                                              "host env, decision on the host CPU, sampler on the device"]

@@ -8,6 +8,8 @@ from jaxplan.nets.ensemble import make_ensemble as make_ensemble
 from jaxplan.nets.ensemble import member_losses as member_losses
 from jaxplan.nets.ensemble import predict as predict
 from jaxplan.nets.mlp import MLP as MLP
+from jaxplan.nets.conv import conv1d_as_matmul as conv1d_as_matmul
+from jaxplan.nets.unet import CONV_IMPLS as CONV_IMPLS
 from jaxplan.nets.unet import TemporalUnet as TemporalUnet
 from jaxplan.nets.unet import UnetConfig as UnetConfig
 from jaxplan.nets.unet import UnetNetwork as UnetNetwork
@@ -18,12 +20,14 @@ from jaxplan.nets.unet import unet_forward_flops as unet_forward_flops
 from jaxplan.nets.unet import unet_param_count as unet_param_count
 
 __all__ = [
+    "CONV_IMPLS",
     "Ensemble",
     "EnsembleConfig",
     "MLP",
     "TemporalUnet",
     "UnetConfig",
     "UnetNetwork",
+    "conv1d_as_matmul",
     "count_params",
     "dummy_unet_inputs",
     "ensemble_loss",
