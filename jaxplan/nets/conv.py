@@ -1,10 +1,11 @@
 """1-D convolution as one matrix product (im2col), a drop-in for ``lax.conv_general_dilated``.
 
-At one episode (B = 1, a 2-row guided U-Net call) XLA's GPU convolutions leave most of the card idle:
-session 13 measured 88.6 ms per 100-step plan on an H100, 45x its FLOP floor, with or without
-bfloat16 and CUDA graphs. Written as a single [B * L_out, k * C_in] x [k * C_in, C_out] product, a
-convolution becomes a GEMM that XLA's GEMM autotuner (cuBLAS or Triton, split-K included) can spread
-over the card. ``make_unet(config, conv_impl="matmul")`` uses it for every convolution of the U-Net;
+At one episode (B = 1, a 2-row guided U-Net call) session 13 measured 88.6 ms per 100-step plan on
+an H100, 45x its FLOP floor, with or without bfloat16 and CUDA graphs, and float32 convolutions at
+200 rows ran at 27 TFLOP/s against 315 for float32 matmuls. Written as a single
+[B * L_out, k * C_in] x [k * C_in, C_out] product, a convolution becomes a GEMM for XLA's GEMM
+autotuner (cuBLAS or Triton, split-K included); whether that is faster on the GPU is not measured
+yet (docs/benchmarks.md, "Session 23"; on a 2-core CPU it is not). ``make_unet(config, conv_impl="matmul")`` uses it for every convolution of the U-Net;
 the parameters are the same arrays as with ``"xla"``, so any checkpoint runs under either.
 """
 
