@@ -227,9 +227,10 @@ def main(argv=None) -> int:
         delta = args.delta
     dd = make_planner(sample, ecfg, pcfg.replace(method="dd", chunk_fractions=(1.0,)))
     ea = make_planner(sample, ecfg, pcfg, delta=delta)
+    variant = {"sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}  # how the denoiser ran, in every row
     meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
             "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__,
-            "xla_flags": os.environ.get("XLA_FLAGS", ""), "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}
+            "xla_flags": os.environ.get("XLA_FLAGS", ""), **variant}
     out = {"table2": [], "episode": [], "batched": []}
     curves: dict = {}
 
@@ -252,7 +253,7 @@ def main(argv=None) -> int:
         print(json.dumps(out["table2"][-1]), flush=True)
 
     def episode(name: str, pol, steps: int) -> None:
-        row = {"env": args.env, "method": name, "steps": steps, "unet_params": n_params, "device": dev, "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}
+        row = {"env": args.env, "method": name, "steps": steps, "unet_params": n_params, "device": dev, **variant}
         if args.episode_timing in ("pieces", "both"):
             comp, curve, carry = run_in_pieces(env, pol, params, steps, args.chunk, args.seed)
             curves[name] = curve
@@ -283,7 +284,7 @@ def main(argv=None) -> int:
                        # one call = one batched denoiser evaluation (both guidance passes); rows count examples
                        "denoiser_calls": int(ps.sampler_calls) * scfg.steps,
                        "denoiser_rows": int(ps.sampler_rows) * pcfg.nfe_per_plan,
-                       "steps": steps, "compile_seconds": comp, "device": dev, "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}
+                       "steps": steps, "compile_seconds": comp, "device": dev, **variant}
                 out["batched"].append(row)
                 print(json.dumps(row), flush=True)
                 save()
@@ -303,7 +304,7 @@ def main(argv=None) -> int:
         ps = r.policy_state
         row = {"env": args.env, "method": name, "steps": steps, "seconds": r.seconds, "compile_seconds": r.compile_seconds,
                "replans": int(ps.replans[0]), "unet_params": n_params, "device": dev, "env_backend": "mujoco-c (host)",
-               "sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl,
+               **variant,
                "host_cpu": cpu_name(), "timed_as": timed_as,
                "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length, "episode_return": r.returns,
                "normalized_return": float(envs.normalized_score(args.env, r.returns)),

@@ -5,8 +5,9 @@ an H100, 45x its FLOP floor, with or without bfloat16 and CUDA graphs, and float
 200 rows ran at 27 TFLOP/s against 315 for float32 matmuls. Written as a single
 [B * L_out, k * C_in] x [k * C_in, C_out] product, a convolution becomes a GEMM for XLA's GEMM
 autotuner (cuBLAS or Triton, split-K included); whether that is faster on the GPU is not measured
-yet (docs/benchmarks.md, "Session 23"; on a 2-core CPU it is not). ``make_unet(config, conv_impl="matmul")`` uses it for every convolution of the U-Net;
-the parameters are the same arrays as with ``"xla"``, so any checkpoint runs under either.
+yet (docs/benchmarks.md, "Session 23"; on a 2-core CPU it is not). ``make_unet(config,
+conv_impl="matmul")`` uses it for every convolution of the U-Net; the parameters are the same
+arrays as with ``"xla"``, so any checkpoint runs under either.
 """
 
 from __future__ import annotations
@@ -28,14 +29,6 @@ def _one(v: Optional[Sequence[int]]) -> int:
     return int(v)
 
 
-def dilate_1d(x: jax.Array, factor: int) -> jax.Array:
-    """Inserts factor - 1 zeros between neighbours along axis 1: [B, L, C] -> [B, (L - 1) * factor + 1, C]."""
-    if factor == 1:
-        return x
-    b, n, c = x.shape
-    return jnp.zeros((b, (n - 1) * factor + 1, c), x.dtype).at[:, ::factor].set(x)
-
-
 def conv1d_as_matmul(
     lhs: jax.Array,
     rhs: jax.Array,
@@ -52,7 +45,7 @@ def conv1d_as_matmul(
     """``lax.conv_general_dilated`` for 1-D NWC inputs and WIO kernels, computed as one dot_general.
 
     Args follow ``lax.conv_general_dilated`` (flax's ``nn.Conv`` passes them so); input dilation is
-    applied by inserting zeros. Raises ValueError for what it does not cover (other ranks or
+    applied by padding zeros between neighbours. Raises ValueError for what it does not cover (other ranks or
     layouts, grouped convolutions) rather than computing something else.
     """
     if lhs.ndim != 3 or rhs.ndim != 3:
@@ -66,14 +59,15 @@ def conv1d_as_matmul(
     k, c_in, c_out = rhs.shape
     if lhs.shape[-1] != c_in:
         raise ValueError(f"conv1d_as_matmul: input has {lhs.shape[-1]} channels, kernel expects {c_in}.")
-    stride, rate = _one(window_strides), _one(rhs_dilation)
-    x = dilate_1d(lhs, _one(lhs_dilation))
+    stride, rate, dilation = _one(window_strides), _one(rhs_dilation), _one(lhs_dilation)
+    length = (lhs.shape[1] - 1) * dilation + 1  # the input's length once dilated
     span = (k - 1) * rate + 1  # the dilated kernel's width
     if isinstance(padding, str):
-        (pad,) = lax.padtype_to_pads((x.shape[1],), (span,), (stride,), padding)
+        ((lo, hi),) = lax.padtype_to_pads((length,), (span,), (stride,), padding)
     else:
-        (pad,) = tuple(tuple(p) for p in padding)
-    x = jnp.pad(x, ((0, 0), tuple(pad), (0, 0)))
+        ((lo, hi),) = tuple(tuple(p) for p in padding)
+    # One pad: dilation - 1 zeros between neighbours (interior) and the edge padding.
+    x = lax.pad(lhs, jnp.zeros((), lhs.dtype), ((0, 0, 0), (lo, hi, dilation - 1), (0, 0, 0)))
     n_out = (x.shape[1] - span) // stride + 1
     if n_out < 1:
         raise ValueError(f"conv1d_as_matmul: kernel span {span} exceeds the padded length {x.shape[1]}.")
