@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 import jaxplan.envs as envs
+from jaxplan.cli import add_denoiser_flags, denoiser_options
 from jaxplan.planners.build import LoadedModels, load_models, planner_from_models
 from jaxplan.provenance import run_meta
 
@@ -41,13 +42,15 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--out", default="out/ablation_ensemble")
+    add_denoiser_flags(ap)
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     models = load_models(args.diffuser, args.ensemble, args.env)
     env = envs.make(args.env)
     rows = []
     for m in args.members:
-        policy, params = planner_from_models(first_members(models, m), "ensemble_action", delta=args.delta)
+        policy, params = planner_from_models(first_members(models, m), "ensemble_action", delta=args.delta,
+                                             **denoiser_options(args))
         res = envs.make_rollout(env, policy, args.steps)(jax.random.PRNGKey(0), args.episodes, params)
         score = envs.normalized_score(args.env, np.asarray(res.returns))
         ps = res.policy_state

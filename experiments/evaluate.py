@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import non_negative_int, run_with_bar
+from jaxplan.cli import add_denoiser_flags, denoiser_options, non_negative_int, run_with_bar
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners import saved_nfe
 from jaxplan.planners.build import load_models, planner_from_models
@@ -32,10 +32,12 @@ from jaxplan.provenance import run_meta
 
 
 def evaluate(env_name: str, models, method: str, delta: float, episodes: int, steps: int, seed: int,
-             chunk_steps: int | None = None, progress: bool = False) -> dict:
-    """One method over `episodes` parallel episodes: normalized return mean/SE, saved NFE, time."""
+             chunk_steps: int | None = None, progress: bool = False, **denoiser) -> dict:
+    """One method over `episodes` parallel episodes: normalized return mean/SE, saved NFE, time.
+
+    `denoiser`: `conv_impl` / `sample_dtype` for `planner_from_models`."""
     env = envs.make(env_name)
-    policy, params = planner_from_models(models, method, delta=delta)
+    policy, params = planner_from_models(models, method, delta=delta, **denoiser)
     run = envs.make_rollout(env, policy, steps, chunk_steps=chunk_steps)
     t0 = time.perf_counter()
     res = run_with_bar(run, (jax.random.PRNGKey(seed), episodes, params), steps, method, progress)
@@ -78,7 +80,7 @@ def evaluate_dt(env_name: str, dt_path: str, target_return: float, episodes: int
     }
 
 
-def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[float, dict]:
+def calibrate(env_name: str, models, target_saved: float, seed: int, **denoiser) -> tuple[float, dict]:
     """EA's delta for a target saved NFE: a 100-step rollout over a grid of thresholds (4 episodes
     each, on `seed`, apart from the reported seeds), the grid from the ensemble's uncertainty on
     a random-action rollout."""
@@ -94,18 +96,18 @@ def calibrate(env_name: str, models, target_saved: float, seed: int) -> tuple[fl
     _, u = predict(models.ensemble_config.ensemble_config, models.params.ensemble,
                    n.normalize(o[:-1].reshape(-1, d)), n.normalize(o[1:].reshape(-1, d)))
     grid = delta_grid(np.asarray(u), 12)
-    policy, params = planner_from_models(models, "ensemble_action", delta=0.0, chunk_fractions=(1.0,))
+    policy, params = planner_from_models(models, "ensemble_action", delta=0.0, chunk_fractions=(1.0,), **denoiser)
     delta, saved = calibrate_by_rollout(env, policy, params, grid, target_saved, seed=seed)
     return delta, {"grid": grid.tolist(), "saved": saved.tolist(), "target_saved": target_saved, "seed": seed}
 
 
-def select(env_name: str, models, grid, tolerance: float, episodes: int, steps: int, seed: int) -> tuple[float, dict]:
+def select(env_name: str, models, grid, tolerance: float, episodes: int, steps: int, seed: int, **denoiser) -> tuple[float, dict]:
     """EA's delta chosen by return on validation seeds (`seed`, apart from the reported ones): the
     largest grid value whose mean normalized return is within `tolerance` of DD's (delta 0)."""
     from jaxplan.planners.calibration import select_by_rollout
 
     env = envs.make(env_name)
-    policy, params = planner_from_models(models, "ensemble_action", delta=0.0)
+    policy, params = planner_from_models(models, "ensemble_action", delta=0.0, **denoiser)
     return select_by_rollout(env, policy, params, np.asarray(grid), lambda r: envs.normalized_score(env_name, r),
                              tolerance=tolerance, episodes_per_delta=episodes, steps=steps, seed=seed)
 
@@ -153,6 +155,7 @@ def main() -> None:
                     help="env steps per jitted piece (the progress bar's resolution; a method stops once all its episodes ended); 0: one call")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs)")
     ap.add_argument("--out", default="out/evaluate")
+    add_denoiser_flags(ap)
     add_distributed_flags(ap)
     args = ap.parse_args()
     initialize_from_args(args)  # several hosts: before anything touches a device
@@ -170,6 +173,7 @@ def main() -> None:
         raise SystemExit("dd, static and ea_* need --diffuser and --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")
     if "dt" in args.methods and args.dt is None:
         raise SystemExit("method dt needs --dt (a train_dt.py workdir or export)")
+    dn = denoiser_options(args)
     meta = run_meta(args=vars(args))  # once: the code and machine the run started with
     rows = []
     for m in args.methods:
@@ -190,16 +194,16 @@ def main() -> None:
         delta_arg = {"ea_mse": args.delta_mse, "ea_nll": args.delta_nll, "ea_calibrated": "auto"}.get(m, "0")
         calibration = None
         if delta_arg == "auto":
-            delta, calibration = calibrate(args.env, models, args.target_saved, args.seed + 10_000)
+            delta, calibration = calibrate(args.env, models, args.target_saved, args.seed + 10_000, **dn)
             say(f"{m}: delta {delta:.5g} calibrated for {args.target_saved:.0%} saved NFE on seeds apart from the reported ones", flush=True)
         elif delta_arg == "select":
             grid = args.select_grid_mse if path == args.ensemble_mse else args.select_grid
             delta, calibration = select(args.env, models, grid, args.select_tolerance, args.select_episodes,
-                                        args.steps, args.seed + 20_000)
+                                        args.steps, args.seed + 20_000, **dn)
             say(f"{m}: delta {delta:.5g} selected on validation seeds: {json.dumps(calibration)}", flush=True)
         else:
             delta = float(delta_arg)
-        row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed, chunk, bars)
+        row = evaluate(args.env, models, method, delta, args.episodes, args.steps, args.seed, chunk, bars, **dn)
         row.update(method=m, dataset=args.dataset_name, calibration=calibration)
         rows.append(row)
         say(json.dumps(row), flush=True)

@@ -30,7 +30,7 @@ import jax
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import positive_int, run_with_bar
+from jaxplan.cli import add_denoiser_flags, denoiser_options, positive_int, run_with_bar
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.planners.calibration import grid_rollout, pick_delta_by_return
 from jaxplan.provenance import run_meta
@@ -38,9 +38,11 @@ from jaxplan.provenance import run_meta
 
 def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int,
              chunk_steps: int | None = None, progress: bool = False,
-             chunk_fractions: tuple[float, ...] | None = None) -> dict[str, np.ndarray]:
-    """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes]."""
-    policy, params = planner_from_models(models, "ensemble_action", chunk_fractions=chunk_fractions)
+             chunk_fractions: tuple[float, ...] | None = None, **denoiser) -> dict[str, np.ndarray]:
+    """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes].
+
+    `denoiser`: `conv_impl` / `sample_dtype` for `planner_from_models`."""
+    policy, params = planner_from_models(models, "ensemble_action", chunk_fractions=chunk_fractions, **denoiser)
     run = functools.partial(grid_rollout, envs.make(env_name), policy, params, deltas, episodes, steps, seed,
                             chunk_steps=chunk_steps)
     res = run_with_bar(run, (), steps, "rollout", progress, log_lines=True)
@@ -130,6 +132,7 @@ def main(argv=None) -> int:
                          "(default: the planner's 1/16 1/8 1/4 1/2 1); fewer sizes compile faster, more pad fewer rows")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (logs)")
     ap.add_argument("--out", default="out/evaluate_grid")
+    add_denoiser_flags(ap)
     args = ap.parse_args(argv)
     grid = np.unique(np.asarray(args.grid, np.float64))
     if (grid <= 0).any() or not np.isfinite(grid).all():
@@ -146,7 +149,7 @@ def main(argv=None) -> int:
           f"{args.steps} steps, as one batch in jitted pieces of {args.chunk_steps} steps (the first compiles)", flush=True)
     t0 = time.perf_counter()
     out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed, args.chunk_steps, not args.no_progress,
-                   tuple(args.chunk_fractions) if args.chunk_fractions else None)
+                   tuple(args.chunk_fractions) if args.chunk_fractions else None, **denoiser_options(args))
     wall = time.perf_counter() - t0
     val = [summarize(out, i, slice(0, v)) for i in range(len(deltas))]
     rep = [summarize(out, i, slice(v, v + r)) for i in range(len(deltas))]

@@ -24,18 +24,19 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
+from jaxplan.cli import add_denoiser_flags, denoiser_options
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.provenance import run_meta
 
 
-def sweep(env_name: str, models, deltas, seeds: int, episodes: int, steps: int, seed: int = 0) -> list[dict]:
-    """Run the (delta x seed x episode) grid as one batch; one row per delta."""
+def sweep(env_name: str, models, deltas, seeds: int, episodes: int, steps: int, seed: int = 0, **denoiser) -> list[dict]:
+    """Run the (delta x seed x episode) grid as one batch; one row per delta (`denoiser`: see planner_from_models)."""
     deltas = np.asarray(deltas, np.float32)
     per_delta = seeds * episodes
     batch = len(deltas) * per_delta
     env = envs.make(env_name)
-    policy, params = planner_from_models(models, "ensemble_action")
+    policy, params = planner_from_models(models, "ensemble_action", **denoiser)
     run = envs.make_rollout(env, policy, steps)
     params = params._replace(delta=jnp.repeat(jnp.asarray(deltas), per_delta))
     t0 = time.perf_counter()
@@ -110,6 +111,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10, help="episodes per (delta, seed)")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--out", default="out/sweep_delta")
+    add_denoiser_flags(ap)
     add_distributed_flags(ap)
     args = ap.parse_args()
     if args.plot_from:
@@ -118,7 +120,8 @@ def main() -> None:
     if not (args.diffuser and args.ensemble):
         ap.error("--diffuser and --ensemble are needed (unless --plot-from)")
     initialize_from_args(args)  # several hosts: before anything touches a device
-    rows = sweep(args.env, load_models(args.diffuser, args.ensemble, args.env), args.deltas, args.seeds, args.episodes, args.steps)
+    rows = sweep(args.env, load_models(args.diffuser, args.ensemble, args.env), args.deltas, args.seeds, args.episodes, args.steps,
+                 **denoiser_options(args))
     if not is_main_process():
         return
     os.makedirs(args.out, exist_ok=True)

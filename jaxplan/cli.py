@@ -48,3 +48,19 @@ def run_with_bar(run: Callable[..., Any], args: tuple, steps: int, desc: str, pr
             print(f"{desc}: {done[0]}/{steps} env steps at {time.perf_counter() - t0:.0f} s", flush=True)
 
         return jax.block_until_ready(run(*args, progress=line))
+
+
+def add_denoiser_flags(ap: argparse.ArgumentParser) -> None:
+    """--conv-impl and --sample-dtype: how the U-Net computes while planning (same checkpoint)."""
+    from jaxplan.nets import CONV_IMPLS
+    from jaxplan.planners.build import SAMPLE_DTYPES
+
+    ap.add_argument("--conv-impl", default="xla", choices=sorted(CONV_IMPLS),
+                    help="U-Net convolutions: XLA's (default) or one GEMM each (jaxplan.nets.conv)")
+    ap.add_argument("--sample-dtype", default="float32", choices=SAMPLE_DTYPES,
+                    help="operand dtype of the U-Net's convolutions and matmuls while sampling")
+
+
+def denoiser_options(args: argparse.Namespace) -> dict:
+    """The keyword arguments of `planner_from_models` that `add_denoiser_flags` parsed."""
+    return {"conv_impl": args.conv_impl, "sample_dtype": args.sample_dtype}

@@ -127,6 +127,37 @@ def test_planner_from_models_puts_delta_in_the_params(parts):
     np.testing.assert_array_equal(always.policy_state.replans, T)  # delta 0: DD
 
 
+def test_denoiser_options_keep_the_checkpoint(parts):
+    """conv_impl and sample_dtype change how the U-Net computes, not what it predicts (or its params)."""
+    from types import SimpleNamespace
+
+    from jaxplan.planners.build import LoadedModels, denoiser, planner_from_models
+
+    _, _, ecfg, params = parts
+    ucfg = UnetConfig(horizon=H, obs_dim=3, dim=8, dim_mults=(1, 2))
+    x = jax.random.normal(jax.random.PRNGKey(3), (4, H, 3))
+    t, r, m = jnp.array([0, 1, 2, 2]), jnp.full((4, 1), 0.9), jnp.array([1.0, 1.0, 0.0, 1.0])
+    out = {}
+    for impl, dtype in (("xla", "float32"), ("matmul", "float32"), ("xla", "bfloat16")):
+        apply, p = denoiser(ucfg, params.unet, impl, dtype)
+        assert all(leaf.dtype == jnp.dtype(dtype) for leaf in jax.tree.leaves(p))
+        out[impl, dtype] = np.asarray(jax.jit(apply)(p, x, t, r, m))
+        assert out[impl, dtype].dtype == np.float32  # float32 comes out whatever the operands
+    assert denoiser(ucfg, params.unet)[1] is params.unet  # the default returns the params unchanged
+    ref = out["xla", "float32"]
+    np.testing.assert_allclose(out["matmul", "float32"], ref, atol=1e-4)  # float sums reassociated
+    err = np.abs(out["xla", "bfloat16"] - ref).mean()
+    assert 0 < err < 0.05 * np.abs(ref).mean()  # bf16 operands: close, but not the float32 numbers
+    with pytest.raises(ValueError, match="sample_dtype"):
+        denoiser(ucfg, params.unet, "xla", "float16")
+    with pytest.raises(ValueError, match="conv_impl"):
+        denoiser(ucfg, params.unet, "fft")
+    dcfg = SimpleNamespace(horizon=H, obs_dim=3, diffusion_steps=K, unet_config=ucfg)
+    _, p16 = planner_from_models(LoadedModels(dcfg, SimpleNamespace(ensemble_config=ecfg), params), "dd", sample_dtype="bfloat16")
+    assert {leaf.dtype for leaf in jax.tree.leaves(p16.unet)} == {jnp.dtype("bfloat16")}
+    assert p16.ensemble is params.ensemble  # the ensemble stays float32
+
+
 def test_no_need_runs_no_denoiser():
     calls = []
 
