@@ -34,19 +34,18 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import non_negative_int, positive_int
+from jaxplan.cli import add_denoiser_flags, non_negative_int, positive_int
 from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
-from jaxplan.nets import CONV_IMPLS, EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
+from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
 from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
 from jaxplan.planners.dt import DTParams, RewardInObs, TARGET_RETURNS, make_dt_policy
 from jaxplan.provenance import command_line, cpu_name, device_name, git_commit
-from jaxplan.training import cast_floating, mixed_precision
+from jaxplan.planners.build import denoiser
 
 
 def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
@@ -79,10 +78,8 @@ def build_planner_parts(args, env):
         params = PlannerParams(make_unet(ucfg).init(jax.random.PRNGKey(1)), make_ensemble(ecfg).init(jax.random.PRNGKey(2)), norm, norm)
         steps_k, weights = args.K, "random (untrained)"
     scfg = SamplerConfig(horizon=ucfg.horizon, obs_dim=d, steps=steps_k)
-    denoise = make_unet(ucfg, args.conv_impl).apply  # the parameters are the same under every conv_impl
-    if args.sample_dtype != "float32":  # convs and matmuls on bf16 operands; the U-Net cast once, here
-        denoise = mixed_precision(denoise, args.sample_dtype)
-        params = params._replace(unet=cast_floating(params.unet, jnp.dtype(args.sample_dtype)))
+    denoise, unet_params = denoiser(ucfg, params.unet, args.conv_impl, args.sample_dtype)  # same params under every conv_impl
+    params = params._replace(unet=unet_params)  # cast once, here, when sampling in bfloat16
     sample = make_sampler(denoise, make_schedule(scfg.steps), scfg)
     pcfg = PlannerConfig(horizon=ucfg.horizon, nfe_per_plan=nfe_per_plan(scfg), chunk_fractions=tuple(args.fractions))
     norm = params.ensemble_normalizer
@@ -189,10 +186,7 @@ def main(argv=None) -> int:
     ap.add_argument("--random-obs", help=".npy of random-action observations [T, B, obs_dim] for the random-weight normalisers "
                                          "(default: a 50-step MJX rollout of 32 episodes, compiled here)")
     ap.add_argument("--save-random-obs", help="write that rollout's observations to this .npy and exit")
-    ap.add_argument("--sample-dtype", default="float32", choices=("float32", "bfloat16"),
-                    help="the denoiser's compute dtype while sampling (bfloat16: mixed precision, float32 norms/activations)")
-    ap.add_argument("--conv-impl", default="xla", choices=sorted(CONV_IMPLS),
-                    help="the U-Net's convolutions: xla (lax, cuDNN on the GPU) or matmul (one GEMM each, jaxplan/nets/conv.py)")
+    add_denoiser_flags(ap)  # --conv-impl, --sample-dtype
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/timing")
     args = ap.parse_args(argv)
