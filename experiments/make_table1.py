@@ -73,6 +73,7 @@ def rows_from(path: str, as_calibrated: bool = False) -> list[dict]:
             "return_mean": r["return_mean"], "return_se": r["return_se"], "saved_nfe": r["saved_nfe"],
             "episodes": r["episodes"],
             "delta": None if r["method"] == "static" else r["delta"],  # static: never replans by uncertainty
+            "sample_dtype": args.get("sample_dtype", "float32"),  # --sample-dtype bfloat16 changes the plans a little
             "source": {
                 "file": path, "commit": meta.get("commit"), "device": meta.get("device"), "seed": r.get("seed"),
                 "args": args, "calibration": r.get("calibration"),
@@ -103,8 +104,9 @@ def markdown(rows: list[dict]) -> str:
         p = PAPER.get((r["env"], r["dataset"], r["method"]))
         delta = "inf" if r["delta"] is None else f"{r['delta']:.5g}"
         paper = f"{p[0]} / {100 * p[1]:.1f}%" if p else "-"
+        device = r["source"]["device"] + ("" if r.get("sample_dtype", "float32") == "float32" else f", sampled in {r['sample_dtype']}")
         lines.append(f"| {r['env']} | {r['dataset']} | {r['method']} | {r['return_mean']:.1f} +- {r['return_se']:.1f} | "
-                     f"{100 * r['saved_nfe']:.1f}% | {r['episodes']} | {delta} | {r['source']['device']} | {paper} |")
+                     f"{100 * r['saved_nfe']:.1f}% | {r['episodes']} | {delta} | {device} | {paper} |")
     return "\n".join(lines)
 
 

@@ -42,10 +42,10 @@ from jaxplan.data import fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.nets import EnsembleConfig, UnetConfig, count_params, make_ensemble, make_unet, predict
 from jaxplan.planners import PlannerConfig, PlannerParams, make_planner, saved_nfe
+from jaxplan.planners.build import denoiser
 from jaxplan.planners.calibration import calibrate_by_rollout, delta_grid
 from jaxplan.planners.dt import DTParams, RewardInObs, TARGET_RETURNS, make_dt_policy
 from jaxplan.provenance import command_line, cpu_name, device_name, git_commit
-from jaxplan.planners.build import denoiser
 
 
 def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:

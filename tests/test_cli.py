@@ -27,10 +27,10 @@ def test_flags_not_in_the_config_are_ignored_and_bad_values_error():
         config_from_args(DiffuserTrainConfig, _parse(["--tiny", "--steps", "0"]), TINY)  # steps must be >= 1
 
 
-def _evaluate_file(tmp_path, name, rows, device="cpu"):
+def _evaluate_file(tmp_path, name, rows, device="cpu", **args):
     import json
     path = tmp_path / name
-    meta = {"commit": "abc", "device": device, "args": {"dataset_name": "medium-expert", "diffuser": None}}
+    meta = {"commit": "abc", "device": device, "args": {"dataset_name": "medium-expert", "diffuser": None, **args}}
     path.write_text(json.dumps({"meta": meta, "rows": rows}))
     return str(path)
 
@@ -43,14 +43,17 @@ def _row(method, episodes, ret, delta=0.5):
 def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta(tmp_path):
     import make_table1
     a = _evaluate_file(tmp_path, "a.json", [_row("ea_nll", 10, 2.0), _row("static", 10, 1.0), _row("dt", 10, 45.0)])
-    b = _evaluate_file(tmp_path, "b.json", [_row("ea_nll", 50, 90.0), _row("dd", 3, 19.0, 0.0)], device="NVIDIA H100")
+    b = _evaluate_file(tmp_path, "b.json", [_row("ea_nll", 50, 90.0), _row("dd", 3, 19.0, 0.0)], device="NVIDIA H100",
+                       sample_dtype="bfloat16")
     rows = make_table1.merge(make_table1.rows_from(a) + make_table1.rows_from(b))
     assert [r["method"] for r in rows] == ["dd", "static", "ea_nll"]  # dt is no Table I method; paper's order
     ea = rows[2]
     assert (ea["return_mean"], ea["episodes"], ea["source"]["device"]) == (90.0, 50, "NVIDIA H100")
     assert rows[1]["delta"] is None and rows[0]["delta"] == 0.0
     assert set(ea) >= {"env", "dataset", "method", "return_mean", "return_se", "saved_nfe", "episodes", "delta"}
-    assert "109.1" in make_table1.markdown(rows)  # the paper's EA-NLL figure sits beside ours
+    table = make_table1.markdown(rows)
+    assert "109.1" in table  # the paper's EA-NLL figure sits beside ours
+    assert table.count("sampled in bfloat16") == 2 and rows[1]["sample_dtype"] == "float32"  # b's rows say how they sampled
     cal = make_table1.merge(make_table1.rows_from(a, as_calibrated=True))
     assert [r["method"] for r in cal] == ["static", "ea_calibrated"]  # only EA rows are relabelled
     assert cal[1]["source"]["listed_as_calibrated_from"] == "ea_nll" and "listed_as_calibrated_from" not in cal[0]["source"]
