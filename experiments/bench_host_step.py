@@ -38,7 +38,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import timing  # noqa: E402  (its network builder: same random-weight setup as the episode timings)
 
 import jaxplan.envs as envs  # noqa: E402
-from jaxplan.cli import positive_int  # noqa: E402
+from jaxplan.cli import add_denoiser_flags, denoiser_options, positive_int  # noqa: E402
 from jaxplan.envs.host import make_gym_env  # noqa: E402
 from jaxplan.nets import predict  # noqa: E402
 from jaxplan.planners import make_planner  # noqa: E402
@@ -66,12 +66,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=positive_int, default=100)
     ap.add_argument("--K", type=positive_int, default=100, help="diffusion steps")
     ap.add_argument("--repeats", type=positive_int, default=200, help="timed calls per piece (the plan piece: a tenth)")
-    ap.add_argument("--sample-dtype", default="float32", choices=("float32", "bfloat16"))
+    add_denoiser_flags(ap)  # --conv-impl, --sample-dtype (timing.build_planner_parts reads both)
     ap.add_argument("--random-obs", help="timing.py --save-random-obs file (spares an MJX rollout's compile)")
     args = ap.parse_args(argv)
     env = envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)
     parts_args = argparse.Namespace(random_obs=args.random_obs, diffuser=None, horizon=args.horizon, dim=args.dim,
-                                    K=args.K, fractions=[1.0], sample_dtype=args.sample_dtype)
+                                    K=args.K, fractions=[1.0], **denoiser_options(args))
     sample, _, ecfg, pcfg, params, _, n_params, _ = timing.build_planner_parts(parts_args, env)
     ea = make_planner(sample, ecfg, pcfg, delta=float("inf"))
     dd = make_planner(sample, ecfg, pcfg.replace(method="dd"))
@@ -113,13 +113,13 @@ def main(argv: list[str] | None = None) -> int:
             lambda: jax.device_put(split.replan(unet_acc, dnorm_acc, key, np.int32(3), obs), cpu), plan_repeats),
         "gym": median_ms(gym_step, r),
     }
-    result = {"env": args.env, "device": device_name(), "unet_params": n_params, "sample_dtype": args.sample_dtype,
+    result = {"env": args.env, "device": device_name(), "unet_params": n_params, **denoiser_options(args),
               "K": args.K, "median_ms": pieces, "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""),
               "git_commit": git_commit(), "command": command_line()}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "bench_host_step.json"), "w") as f:
         json.dump(result, f, indent=1)
-    lines = [f"{args.env} B = 1 on {result['device']}, U-Net {n_params:,} params (K = {args.K}, {args.sample_dtype}).", "",
+    lines = [f"{args.env} B = 1 on {result['device']}, U-Net {n_params:,} params (K = {args.K}, {args.sample_dtype}, {args.conv_impl} convolutions).", "",
              "| piece of one host-env step | median ms |", "|---|---|"]
     lines += [f"| {k} | {v:.3f} |" for k, v in pieces.items()]
     md = "\n".join(lines) + "\n"

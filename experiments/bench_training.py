@@ -35,11 +35,11 @@ from jaxplan.cli import positive_int
 from jaxplan.data import Dataset, fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
 from jaxplan.nets import CONV_IMPLS, count_params, dummy_unet_inputs, make_unet, unet_forward_flops
+from jaxplan.planners.build import denoiser
 from jaxplan.provenance import device_name
 from jaxplan.training import (
     DiffuserTrainConfig,
     EnsembleTrainConfig,
-    cast_floating,
     diffuser_chunk,
     diffuser_window_data,
     ensemble_chunk,
@@ -47,7 +47,6 @@ from jaxplan.training import (
     init_diffuser_state,
     init_ensemble_state,
     load_env_dataset,
-    mixed_precision,
 )
 
 DTYPES = ("float32", "bfloat16")
@@ -213,15 +212,14 @@ def main() -> None:
         print(f"{part} {key}: {json.dumps(row)}", flush=True)
         save()
 
-    def variants():  # (key suffix, conv_impl, dtype, U-Net apply)
+    def variants():  # (key suffix, conv_impl, dtype, U-Net apply, its params cast once)
         for impl in args.conv_impls:
             for dtype in args.dtypes:
-                yield f"_{dtype}" + ("" if impl == "xla" else f"_{impl}"), impl, dtype, make_unet(ucfg, impl).apply
+                yield (f"_{dtype}" + ("" if impl == "xla" else f"_{impl}"), impl, dtype) + denoiser(ucfg, params, impl, dtype)
 
     result["sampling"] = {}
-    for suffix, impl, dtype, apply_fn in variants() if "sampling" in parts else ():
-        sample = jax.jit(make_sampler(mixed_precision(apply_fn, dtype), make_schedule(scfg.steps), scfg))
-        p_cast = cast_floating(params, jnp.dtype(dtype))  # cast once, outside the K-step scan
+    for suffix, impl, dtype, apply_fn, p_cast in variants() if "sampling" in parts else ():
+        sample = jax.jit(make_sampler(apply_fn, make_schedule(scfg.steps), scfg))  # params cast outside the K-step scan
         for b in args.sample_batches:
             obs = jnp.zeros((b, ucfg.obs_dim), jnp.float32)
             lat = float(np.median(timed(lambda: sample(p_cast, jax.random.key(1), obs, 0.9), repeats)))
@@ -238,9 +236,8 @@ def main() -> None:
             })
 
     result["forward"] = {}
-    for suffix, impl, dtype, apply_fn in variants() if "forward" in parts else ():
-        apply = jax.jit(mixed_precision(apply_fn, dtype))
-        p_cast = cast_floating(params, jnp.dtype(dtype))
+    for suffix, impl, dtype, apply_fn, p_cast in variants() if "forward" in parts else ():
+        apply = jax.jit(apply_fn)
         for rows in args.forward_rows:
             inputs = dummy_unet_inputs(ucfg, rows)
             t0 = time.perf_counter()
