@@ -128,6 +128,26 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     assert json.loads((out / "table2.json").read_text()) == []
 
 
+def test_bench_host_step_times_every_piece_of_a_host_step(tmp_path):
+    """bench_host_step.py end to end at tiny size (it crashed unnoticed in sessions 23-24)."""
+    import json
+    import bench_host_step
+    import numpy as np
+    ro = tmp_path / "random_obs.npy"
+    np.save(ro, np.random.default_rng(0).normal(size=(10, 4, 11)).astype(np.float32))
+    out = tmp_path / "b"
+    assert bench_host_step.main(["--dim", "8", "--K", "3", "--horizon", "8", "--repeats", "5", "--conv-impl", "matmul",
+                                 "--random-obs", str(ro), "--out", str(out)]) == 0
+    row = json.loads((out / "bench_host_step.json").read_text())
+    pieces = row["median_ms"]
+    assert set(pieces) == {"dispatch", "ensemble", "ea_no_plan", "plan", "split_decide", "split_replan", "gym"}
+    assert all(v > 0 for v in pieces.values())
+    # a plan is K = 3 guided U-Net calls; the no-op dispatch does no work at all
+    assert pieces["plan"] > pieces["dispatch"]
+    assert row["conv_impl"] == "matmul" and row["sample_dtype"] == "float32" and row["K"] == 3
+    assert "| split_replan |" in (out / "bench_host_step.md").read_text()
+
+
 def test_bounded_int_types():
     import argparse
     from jaxplan.cli import non_negative_int, positive_int
