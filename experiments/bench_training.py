@@ -112,7 +112,7 @@ def bench_train(chunk, state, data, steps_per_call: int, calls: int) -> dict[str
     }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     """Runs every measurement and writes bench_training.json and bench_training.md to --out."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True)
@@ -131,7 +131,7 @@ def main() -> None:
                    help="rows per timed U-Net forward (a guided plan step of B episodes has 2B rows)")
     p.add_argument("--conv-impls", nargs="+", default=["xla"], choices=sorted(CONV_IMPLS),
                    help="how the U-Net's convolutions are computed in the sampling and forward rows")
-    args = p.parse_args()
+    args = p.parse_args(argv)
     parts = set(args.parts.split(","))
     known = {"diffusion", "ensemble", "sampling", "forward"}
     if parts - known:
@@ -256,6 +256,7 @@ def main() -> None:
 
     save()
     print(markdown(result))
+    return 0
 
 
 def markdown(r: dict[str, Any]) -> str:
@@ -311,4 +312,4 @@ def markdown(r: dict[str, Any]) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -148,6 +148,25 @@ def test_bench_host_step_times_every_piece_of_a_host_step(tmp_path):
     assert "| split_replan |" in (out / "bench_host_step.md").read_text()
 
 
+def test_bench_training_forward_rows_keep_the_schema_the_device_script_reads(tmp_path):
+    """bench_training.py sampling/forward at smoke size, both convolution impls; issues25_call.sh's
+    `fastest` picks the --sample-dtype/--conv-impl of the fastest forward by these keys."""
+    import json
+    import bench_training
+    out = tmp_path / "bt"
+    assert bench_training.main(["--smoke", "--parts", "sampling,forward", "--dtypes", "float32", "--sample-batches", "1",
+                                "--forward-rows", "2", "--conv-impls", "xla", "matmul", "--out", str(out)]) == 0
+    res = json.loads((out / "bench_training.json").read_text())
+    fwd = [v for k, v in res["forward"].items() if k.split("_")[0] == "r2"]
+    assert sorted(v["conv_impl"] for v in fwd) == ["matmul", "xla"]
+    assert all(v["dtype"] == "float32" and v["latency_s"] > 0 and v["flops_per_s"] > 0 for v in fwd)
+    samp = list(res["sampling"].values())
+    assert sorted(v["conv_impl"] for v in samp) == ["matmul", "xla"]
+    # the same plan's FLOPs whichever way the convolutions are computed
+    assert samp[0]["flops_per_plan"] == samp[1]["flops_per_plan"] > 0
+    assert all(v["latency_over_floor"] > 1 for v in samp)  # nothing runs faster than the matmul-rate floor
+
+
 def test_bounded_int_types():
     import argparse
     from jaxplan.cli import non_negative_int, positive_int
