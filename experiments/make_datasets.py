@@ -5,7 +5,8 @@
 --steps sets the size (default 1M; each half of medium-expert; for medium-replay, whose default
 is what training spent until the medium snapshot, a smaller size shrinks every snapshot's slice in
 proportion); --episodes N instead asks
-for N whole 1000-step episodes' worth of steps (N x 1000). The same --seed gives the same file.
+for N whole 1000-step episodes' worth of steps (N x 1000). The same --seed gives the same file on
+the same machine and package versions; other CPUs or versions round differently (docs/datasets.md).
 """
 
 from __future__ import annotations
