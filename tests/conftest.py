@@ -19,6 +19,12 @@ if os.environ.get("JAXPLAN_TEST_XLA_CACHE", "1") != "0":
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+# Compile for speed of compiling, not of running: the suite's programs are tiny and compiled once,
+# so LLVM's optimisation passes cost far more than they save (a test pair: 141 s -> 106 s on a
+# 2-core AMD EPYC). Appended, so a flag the caller set stays; JAXPLAN_TEST_XLA_OPT=1 keeps the default.
+if os.environ.get("JAXPLAN_TEST_XLA_OPT", "0") != "1" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import jax
 import pytest
 

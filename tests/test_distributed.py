@@ -20,7 +20,7 @@ def test_eight_devices_equal_one():
     import sharding_checks
 
     out_path = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"sharding_checks_{os.getpid()}.npz")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=8", JAX_PLATFORMS="cpu")
     env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(HERE), HERE, env.get("PYTHONPATH", "")])
     proc = subprocess.Popen(
         [sys.executable, os.path.join(HERE, "sharding_checks.py"), out_path],

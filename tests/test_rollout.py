@@ -125,7 +125,7 @@ SHARD_SCRIPT = textwrap.dedent(
 
 def test_sharded_rollout_equals_one_device():
     """4 fake CPU devices (a subprocess: XLA_FLAGS must precede jax) against one, computed here meanwhile."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     here = os.path.dirname(os.path.abspath(__file__))
     proc = subprocess.Popen([sys.executable, "-c", SHARD_SCRIPT, here], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
