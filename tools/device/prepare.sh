@@ -1,10 +1,11 @@
 #!/bin/bash
 # On the CPU machine, once per new checkout, before the first device call: install the project
 # (so pip resolves the dependency versions), fetch wheels of exactly those versions into .whl/
-# (../shared/device/fetch-wheels.sh), check they match the install and that it imports, and make the hopper
-# and walker2d medium-expert and medium datasets that dd_train_sweep.sh / train_models.sh carry (.data/, git-ignored; with the
-# wheels already fetched the hopper-ME file took 90 s on the 2-core CPU in session 10, walker2d-ME 155 s in session 11,
-# hopper-medium 66 s and walker2d-medium 98 s in session 12; 35 MB in all).
+# (../shared/device/fetch-wheels.sh), check they match the install and that it imports, and make the six
+# datasets the committed models were trained on, each with the make_datasets.py command its
+# jaxplan/assets/models/<env>-<dataset>/manifest.json names (.data/, git-ignored), packed into .data/packed for
+# the device (pack_datasets.py). Session 31, AMD EPYC 2 cores, two chains side by side: hopper-ME 171 s,
+# hopper-medium 136 s, walker2d-ME 327 s, walker2d-medium 206 s, hopper-MR 829 s (74 MB in all, 24 MiB packed).
 # Usage: bash tools/device/prepare.sh [--no-data]
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -34,13 +35,24 @@ python3 -c "import mujoco, mujoco.mjx, brax, gymnasium.envs.mujoco; print('mujoc
 # mujoco-mjx's wheel without its test scenes (19 -> 13 MB of wheels; session 17)
 python3 tools/device/slim_wheels.py .whl
 grep -qx '/.data/' .git/info/exclude 2>/dev/null || echo '/.data/' >> .git/info/exclude
-for spec in hopper:medium-expert walker2d:medium-expert hopper:medium walker2d:medium; do
-  IFS=: read -r env ds <<< "$spec"
-  if [ "${1:-}" != "--no-data" ] && [ ! -f .data/$env-$ds.hdf5 ]; then
-    mkdir -p .data
-    python3 experiments/make_datasets.py --env $env --dataset $ds --steps 30000 --out .data/$env-$ds.hdf5 2>&1 | grep -v warp | tail -2
-  fi
-done
+if [ "${1:-}" != "--no-data" ]; then
+  mkdir -p .data
+  # Each manifest's own command with its --out set to .data/<env>-<dataset>.hdf5, so the flags have one
+  # source (walker2d-MR is the default 108,000 steps, hopper-MR --steps 100000).
+  for m in jaxplan/assets/models/*/manifest.json; do
+    name=$(basename "$(dirname "$m")")
+    [ -f ".data/$name.hdf5" ] && continue
+    args=$(python3 -c "
+import json, shlex, sys
+cmd = shlex.split(json.load(open(sys.argv[1]))['dataset']['command'])
+a = cmd[cmd.index('experiments/make_datasets.py') + 1:]
+a[a.index('--out') + 1] = '.data/' + sys.argv[2] + '.hdf5'
+print(shlex.join(a))" "$m" "$name")
+    echo "make_datasets.py $args"
+    eval python3 experiments/make_datasets.py "$args" 2>&1 | grep -v warp | tail -1
+  done
+  python3 tools/device/pack_datasets.py .data/*-*.hdf5 --out-dir .data/packed | tail -6
+fi
 # timing_host.sh's random-weight normalisers (timing.py --random-obs): spares the device an MJX compile (55 s here)
 if [ "${1:-}" != "--no-data" ] && [ ! -f .data/random_obs_hopper.npy ]; then
   python3 experiments/timing.py --save-random-obs .data/random_obs_hopper.npy 2>&1 | grep -v warp | tail -1
