@@ -4,9 +4,9 @@
 # (../shared/device/fetch-wheels.sh), check they match the install and that it imports, and make the six
 # datasets the committed models were trained on, each with the make_datasets.py command its
 # jaxplan/assets/models/<env>-<dataset>/manifest.json names (.data/, git-ignored), packed into .data/packed for
-# the device (pack_datasets.py). Session 31, AMD EPYC 2 cores, two chains side by side: hopper-ME 171 s,
-# hopper-medium 136 s, walker2d-ME 327 s, walker2d-medium 206 s, hopper-MR 829 s; then walker2d-MR alone 1,065 s
-# (this script, 1,101 s in all with the wheel check; 74 MB of datasets, 24 MiB packed).
+# the device (pack_datasets.py). Session 31, AMD EPYC 2 cores: by hand in two chains side by side, hopper-ME
+# 171 s, hopper-medium 136 s, walker2d-ME 327 s, walker2d-medium 206 s, hopper-MR 829 s; then this script made
+# walker2d-MR alone in 1,065 s and packed the six (1,101 s in all; 74 MB of datasets, 24 MiB packed).
 # Usage: bash tools/device/prepare.sh [--no-data]
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
