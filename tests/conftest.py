@@ -2,6 +2,8 @@
 
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import warnings
 
@@ -22,8 +24,28 @@ if os.environ.get("JAXPLAN_TEST_XLA_CACHE", "1") != "0":
 # Compile for speed of compiling, not of running: the suite's programs are tiny and compiled once,
 # so LLVM's optimisation passes cost far more than they save (a test pair: 141 s -> 106 s on a
 # 2-core AMD EPYC). Appended, so a flag the caller set stays; JAXPLAN_TEST_XLA_OPT=1 keeps the default.
-if os.environ.get("JAXPLAN_TEST_XLA_OPT", "0") != "1" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# XLA:CPU's fusion emitters (on by default in jax 0.10.2) compile MJX's programs more slowly and run
+# them more slowly than the classic emitters: off, the whole suite took 534 s against 868 s (same
+# 2-core AMD EPYC, same clone, session 32). XLA aborts on a flag it does not know, so the flag is
+# added only where this jaxlib accepts it. JAXPLAN_TEST_XLA_OPT=1 keeps both defaults.
+_FUSION_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _xla_accepts(flag: str) -> bool:
+    """Whether this jaxlib starts with `flag` in XLA_FLAGS (asked of a subprocess: an unknown flag is fatal)."""
+    env = dict(os.environ, XLA_FLAGS=flag, JAX_PLATFORMS="cpu")
+    probe = [sys.executable, "-c", "import jax; jax.numpy.zeros(1).block_until_ready()"]
+    return subprocess.run(probe, env=env, capture_output=True).returncode == 0
+
+
+if os.environ.get("JAXPLAN_TEST_XLA_OPT", "0") != "1":
+    _flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in _flags:
+        _flags += " --xla_backend_optimization_level=0"
+    # The xdist workers and subprocesses inherit XLA_FLAGS from the controller, which asked already.
+    if "xla_cpu_use_fusion_emitters" not in _flags and _OWNER and _xla_accepts(_FUSION_FLAG):
+        _flags += " " + _FUSION_FLAG
+    os.environ["XLA_FLAGS"] = _flags.strip()
 
 import jax
 import pytest
