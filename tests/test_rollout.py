@@ -209,6 +209,55 @@ def test_chunked_rollout_equals_one_call_and_stops_when_all_ended():
         envs.make_rollout(env, pol, 30, chunk_steps=0)
 
 
+def _compiled_programs(fn) -> list[str]:
+    """The names of the jitted programs (not eager single ops) XLA compiles while `fn()` runs."""
+    import logging
+    import re
+
+    names = []
+
+    class Grab(logging.Handler):
+        def emit(self, record):
+            m = re.match(r"Finished XLA compilation of (\S+)", record.getMessage())
+            if m:
+                names.append(m.group(1))
+
+    grab, logger = Grab(), logging.getLogger("jax")
+    logger.addHandler(grab)
+    try:
+        with jax.log_compiles(True):
+            fn()
+    finally:
+        logger.removeHandler(grab)
+    eager = ("concatenate", "split", "tile", "broadcast_in_dim", "iota", "lt", "slice", "squeeze", "convert_element_type")
+    return [n for n in names if n[4:-1].split("_")[0] not in eager]
+
+
+def test_compile_ahead_leaves_nothing_for_the_run_to_compile():
+    """`run.compile(...)` compiles what `run` with the same arguments executes, one call or in pieces
+    (with a remainder piece and a trajectory); the run then compiles no program."""
+    from toy_env import PointMass
+
+    env = PointMass(episode_length=9)
+
+    def init(params, obs, rng):
+        return jnp.zeros(obs.shape[0])
+
+    def step(params, s, obs, active, rng):
+        return -params * obs[:, :2], s + active
+
+    pol = envs.Policy(init, step)
+    for kw in ({}, {"chunk_steps": 4, "keep_trajectory": True}):
+        run = envs.make_rollout(env, pol, 10, **kw)
+        assert _compiled_programs(lambda: run.compile(jax.random.PRNGKey(0), 5, jnp.float32(0.5)))
+        res = []
+        assert _compiled_programs(lambda: res.append(run(jax.random.PRNGKey(1), 5, jnp.float32(0.5)))) == []
+        np.testing.assert_array_equal(res[0].lengths, np.full(5, 9))
+    fresh = envs.make_rollout(env, pol, 10)  # a new shape still compiles in the run: compile is no cache for every shape
+    fresh.compile(jax.random.PRNGKey(0), 5, jnp.float32(0.5))
+    assert _compiled_programs(lambda: fresh(jax.random.PRNGKey(1), 6, jnp.float32(0.5)))
+
+
 def test_repeats_run_the_same_episodes_under_each_copy():
     """repeats=R: copy k of episode i starts where episode i does and draws its keys, so only params differ."""
     from toy_env import PointMass

@@ -163,6 +163,21 @@ def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_
         traj = jax.tree.map(lambda *xs: jnp.concatenate(xs), *pieces) if keep_trajectory else None
         return finish(carry, traj)
 
+    def compile(params, env_state: State, keys: jax.Array, active: jax.Array) -> None:
+        """Compile every piece `run` may call, from the argument shapes alone."""
+        start.lower(params, env_state, keys, active).compile()
+        carry = jax.eval_shape(start, params, env_state, keys, active)
+        traj = jax.eval_shape(advance, params, carry)[1]
+        advance.lower(params, carry).compile()
+        any_active.lower(carry).compile()
+        if rest:
+            advance_rest.lower(params, carry).compile()
+        if keep_trajectory:  # the pieces' trajectories, concatenated to the full length
+            whole = lambda x: jax.ShapeDtypeStruct((num_steps,) + x.shape[1:], x.dtype)
+            traj = jax.tree.map(whole, traj)
+        finish.lower(carry, traj).compile()
+
+    run.compile = compile
     return run
 
 
@@ -209,6 +224,10 @@ def make_rollout(
     `run(..., repeats=R)` makes the batch R copies of the same B / R episodes (the same initial
     states and per-episode keys, episode i + k B / R a copy of episode i): common random numbers,
     so per-episode params (e.g. one threshold per copy) are compared on the same episodes.
+
+    `run.compile(rng, batch_size, params=None, init_state=None, repeats=1)` compiles ahead of time
+    what `run` with arguments of those shapes executes, without running an episode: a timed run
+    then needs no warm-up run (and two programs can compile side by side, in threads).
     """
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
@@ -234,8 +253,8 @@ def make_rollout(
     else:
         body = _chunked_rollout(env, policy, num_steps, min(chunk_steps, num_steps), keep_trajectory, out_sharding)
 
-    def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None, repeats: int = 1,
-            progress: Callable[[int], None] | None = None) -> RolloutResult:
+    def prepare(rng, batch_size, params, init_state, repeats):
+        """`run`'s arguments as the jitted program takes them: (params, env_state, keys, active), padded."""
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if repeats < 1 or batch_size % repeats:
@@ -258,7 +277,13 @@ def make_rollout(
         if n > 1:
             keys, init_state, active = put((keys, init_state, active), batch_sharding)
             params = put(params, replicated)
-        result = body(params, init_state, keys, active, progress)
+        return params, init_state, keys, active
+
+    def run(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None, repeats: int = 1,
+            progress: Callable[[int], None] | None = None) -> RolloutResult:
+        args = prepare(rng, batch_size, params, init_state, repeats)
+        padded = args[3].shape[0]
+        result = body(*args, progress)
         if padded > batch_size:
             # Batch-leading leaves lose their padding; batch-level (e.g. scalar) leaves stay.
             cut = lambda x: x[:batch_size] if getattr(x, "ndim", 0) >= 1 and x.shape[0] == padded else x
@@ -266,6 +291,17 @@ def make_rollout(
             result = RolloutResult(*(jax.tree.map(cut, f) for f in result[:5]), traj)
         return result
 
+    def compile(rng: jax.Array, batch_size: int, params: Any = None, init_state: State | None = None,
+                repeats: int = 1) -> None:
+        """Compile what `run` with these arguments executes, without running an episode (ahead of time:
+        the run then reuses the compiled programs, so a timed run needs no warm-up run)."""
+        args = prepare(rng, batch_size, params, init_state, repeats)
+        if chunk_steps is None:
+            one_call.lower(*args).compile()
+        else:
+            body.compile(*args)
+
+    run.compile = compile
     return run
 
 
