@@ -53,7 +53,7 @@ def rollout_table(batch: int, steps: int) -> None:
     for name in envs.names():
         env = envs.make(name, episode_length=steps)
         run = envs.make_rollout(env, scripted_policy(env.action_size), steps)
-        jax.block_until_ready(run(jax.random.PRNGKey(0), batch, jnp.bool_(False)))  # compile, once for both rows
+        run.compile(jax.random.PRNGKey(0), batch, jnp.bool_(False))  # ahead of time, once for both rows
         for label, use_pd in (("random", False), ("PD", True)):
             t0 = time.perf_counter()
             res = jax.block_until_ready(run(jax.random.PRNGKey(1), batch, jnp.bool_(use_pd)))
@@ -94,7 +94,7 @@ def planner_table(batch: int, steps: int) -> None:
     for label, method, dl in (("DD", "dd", 0.0), (f"EA (delta={delta:.3g})", "ensemble_action", delta), ("Static", "static", 0.0)):
         run = ea if method == "ensemble_action" else envs.make_rollout(env, make_planner(sample, ecfg, cfg.replace(method=method)), steps)
         p = params._replace(delta=jnp.float32(dl))
-        jax.block_until_ready(run(jax.random.PRNGKey(3), batch, p))  # compile (EA's is already compiled)
+        run.compile(jax.random.PRNGKey(3), batch, p)  # ahead of time, no episode run (EA's is already compiled)
         t0 = time.perf_counter()
         res = jax.block_until_ready(run(jax.random.PRNGKey(4), batch, p))
         dt = time.perf_counter() - t0
@@ -134,7 +134,7 @@ def trained_table(batch: int, steps: int) -> None:
         if method not in runs:  # one compiled program per method: delta is a traced param
             runs[method] = envs.make_rollout(env, policy, steps)
             t0 = time.perf_counter()
-            jax.block_until_ready(runs[method](jax.random.PRNGKey(3), batch, params))  # compile (same shapes as the timed run)
+            runs[method].compile(jax.random.PRNGKey(3), batch, params)  # ahead of time: no warm-up episode
             comp = f"{time.perf_counter() - t0:.1f}"
         t0 = time.perf_counter()
         res = jax.block_until_ready(runs[method](jax.random.PRNGKey(4), batch, params))

@@ -124,15 +124,14 @@ def run_in_pieces(env, policy, params, steps: int, chunk: int, seed: int):
 
 
 def run_whole(env, policy, params, batch: int, steps: int, seed: int):
-    """(compile s, seconds, result) of one `steps`-step rollout of `batch` episodes (best of one timed run)."""
+    """(compile s, seconds, result) of one `steps`-step rollout of `batch` episodes: compiled ahead of time, then one timed run."""
     run = envs.make_rollout(env, policy, steps)
     t0 = time.perf_counter()
-    jax.block_until_ready(run(jax.random.PRNGKey(seed + 1000), batch, params))
-    first = time.perf_counter() - t0
+    run.compile(jax.random.PRNGKey(seed), batch, params)  # ahead of time: no warm-up rollout
+    compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = jax.block_until_ready(run(jax.random.PRNGKey(seed), batch, params))
-    sec = time.perf_counter() - t0
-    return max(first - sec, 0.0), sec, res
+    return compile_s, time.perf_counter() - t0, res
 
 
 def plot_figure3(curves: dict, path: str, title: str) -> None:
