@@ -47,17 +47,17 @@ def build(args, env):
 
 
 def time_rollout(env, policy, params, batch, steps, reps=1):
-    """(compile+first-run seconds, best run seconds, result) of a `steps`-step rollout."""
+    """(compile seconds, best run seconds, result) of a `steps`-step rollout, compiled ahead of time."""
     run = envs.make_rollout(env, policy, steps)
     t0 = time.perf_counter()
-    jax.block_until_ready(run(jax.random.PRNGKey(10), batch, params))
-    first = time.perf_counter() - t0
+    run.compile(jax.random.PRNGKey(11), batch, params)  # no warm-up rollout
+    compile_s = time.perf_counter() - t0
     best, res = float("inf"), None
     for r in range(reps):
         t0 = time.perf_counter()
         res = jax.block_until_ready(run(jax.random.PRNGKey(11 + r), batch, params))
         best = min(best, time.perf_counter() - t0)
-    return max(first - best, 0.0), best, res
+    return compile_s, best, res
 
 
 def main() -> None:
