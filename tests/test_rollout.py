@@ -104,9 +104,14 @@ def _shard_run(devices) -> dict:
 
     env = PointMass(episode_length=17)
     pol = envs.per_episode_policy(lambda p, o, k: jax.random.uniform(k, (2,), minval=-1, maxval=1) * p)
-    res = envs.make_rollout(env, pol, 30, keep_trajectory=True, devices=devices)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
-    chunked = envs.make_rollout(env, pol, 30, devices=devices, chunk_steps=8)(jax.random.PRNGKey(7), 6, jnp.float32(0.7))
-    return {"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
+    one_call = envs.make_rollout(env, pol, 30, keep_trajectory=True, devices=devices)
+    pieces = envs.make_rollout(env, pol, 30, devices=devices, chunk_steps=8)
+    for run in (one_call, pieces):  # ahead of time: the runs below compile none of the rollout's programs
+        run.compile(jax.random.PRNGKey(0), 6, jnp.float32(0.7))
+    out = []
+    compiled = _compiled_programs(lambda: out.extend(run(jax.random.PRNGKey(7), 6, jnp.float32(0.7)) for run in (one_call, pieces)))
+    res, chunked = out
+    return {"compiled_in_run": compiled,"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
             "chunked_returns": np.asarray(chunked.returns).tolist(), "chunked_lengths": np.asarray(chunked.lengths).tolist(),
             "obs": np.asarray(res.trajectory["observations"]).tolist(),
             "shards": len(res.returns.sharding.device_set) if hasattr(res.returns, "sharding") else 1}
@@ -141,6 +146,7 @@ def test_sharded_rollout_equals_one_device():
     np.testing.assert_allclose(one["obs"], four["obs"], rtol=1e-5, atol=1e-4)  # same math, separately compiled
     assert len(one["returns"]) == 6  # 6 episodes on 4 devices: padded to 8, padding dropped
     assert one["lengths"] == [17] * 6  # masked after the limit
+    assert one["compiled_in_run"] == four["compiled_in_run"] == []  # run.compile covered the sharded pieces too
     for run in (one, four):  # chunk_steps (pieces, stopping early) gives the one-call rollout, sharded too
         np.testing.assert_array_equal(run["chunked_lengths"], run["lengths"])
         np.testing.assert_allclose(run["chunked_returns"], run["returns"], rtol=1e-6)
@@ -210,7 +216,7 @@ def test_chunked_rollout_equals_one_call_and_stops_when_all_ended():
 
 
 def _compiled_programs(fn) -> list[str]:
-    """The names of the jitted programs (not eager single ops) XLA compiles while `fn()` runs."""
+    """The names of make_rollout's jitted programs (not eager single ops) XLA compiles while `fn()` runs."""
     import logging
     import re
 
@@ -229,8 +235,11 @@ def _compiled_programs(fn) -> list[str]:
             fn()
     finally:
         logger.removeHandler(grab)
-    eager = ("concatenate", "split", "tile", "broadcast_in_dim", "iota", "lt", "slice", "squeeze", "convert_element_type")
-    return [n for n in names if n[4:-1].split("_")[0] not in eager]
+    return [n for n in names if n in ROLLOUT_PROGRAMS]
+
+
+# make_rollout's jitted programs, by the names jax logs (a run also compiles single eager ops: padding, cuts)
+ROLLOUT_PROGRAMS = {"jit(reset)", "jit(run)", "jit(start)", "jit(advance)", "jit(<lambda>)"}
 
 
 def test_compile_ahead_leaves_nothing_for_the_run_to_compile():

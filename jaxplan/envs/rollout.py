@@ -164,18 +164,30 @@ def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_
         return finish(carry, traj)
 
     def compile(params, env_state: State, keys: jax.Array, active: jax.Array) -> None:
-        """Compile every piece `run` may call, from the argument shapes alone."""
-        start.lower(params, env_state, keys, active).compile()
-        carry = jax.eval_shape(start, params, env_state, keys, active)
-        traj = jax.eval_shape(advance, params, carry)[1]
-        advance.lower(params, carry).compile()
-        any_active.lower(carry).compile()
+        """Compile every piece `run` may call, from the argument shapes alone (on several devices with the
+        shardings each compiled piece gives its outputs, so the sharded run finds the programs it calls)."""
+
+        several = len(jax.tree.leaves(keys)[0].sharding.device_set) > 1
+
+        def outputs(fn, *args):  # compile fn for args; the avals of what it returns (sharded as on the devices)
+            compiled = fn.lower(*args).compile()
+            return jax.tree.map(lambda a, sh: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sh if several else None),
+                                jax.eval_shape(fn, *args), compiled.output_shardings)
+
+        carry = outputs(start, params, env_state, keys, active)
+        shardings = lambda tree: [x.sharding for x in jax.tree.leaves(tree)]
+        while True:  # the first piece takes start's carry, the others a piece's (the same once shardings agree)
+            after, traj = outputs(advance, params, carry)
+            if shardings(after) == shardings(carry):
+                break
+            carry = after
+        outputs(any_active, after)
         if rest:
-            advance_rest.lower(params, carry).compile()
+            after = outputs(advance_rest, params, after)[0]
         if keep_trajectory:  # the pieces' trajectories, concatenated to the full length
-            whole = lambda x: jax.ShapeDtypeStruct((num_steps,) + x.shape[1:], x.dtype)
+            whole = lambda x: jax.ShapeDtypeStruct((num_steps,) + x.shape[1:], x.dtype, sharding=x.sharding)
             traj = jax.tree.map(whole, traj)
-        finish.lower(carry, traj).compile()
+        outputs(finish, after, traj)
 
     run.compile = compile
     return run
