@@ -111,7 +111,7 @@ def _shard_run(devices) -> dict:
     out = []
     compiled = _compiled_programs(lambda: out.extend(run(jax.random.PRNGKey(7), 6, jnp.float32(0.7)) for run in (one_call, pieces)))
     res, chunked = out
-    return {"compiled_in_run": compiled,"returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
+    return {"compiled_in_run": compiled, "returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
             "chunked_returns": np.asarray(chunked.returns).tolist(), "chunked_lengths": np.asarray(chunked.lengths).tolist(),
             "obs": np.asarray(res.trajectory["observations"]).tolist(),
             "shards": len(res.returns.sharding.device_set) if hasattr(res.returns, "sharding") else 1}
