@@ -111,7 +111,9 @@ def _shard_run(devices) -> dict:
     out = []
     compiled = _compiled_programs(lambda: out.extend(run(jax.random.PRNGKey(7), 6, jnp.float32(0.7)) for run in (one_call, pieces)))
     res, chunked = out
-    return {"compiled_in_run": compiled, "returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
+    plain = envs.make_rollout(env, pol, 30, devices=devices, chunk_steps=8)  # no compile ahead: the run compiles
+    plain_compiled = _compiled_programs(lambda: plain(jax.random.PRNGKey(7), 6, jnp.float32(0.7)))
+    return {"compiled_in_run": compiled, "plain_pieces_compiled": plain_compiled, "returns": np.asarray(res.returns).tolist(), "lengths": np.asarray(res.lengths).tolist(),
             "chunked_returns": np.asarray(chunked.returns).tolist(), "chunked_lengths": np.asarray(chunked.lengths).tolist(),
             "obs": np.asarray(res.trajectory["observations"]).tolist(),
             "shards": len(res.returns.sharding.device_set) if hasattr(res.returns, "sharding") else 1}
@@ -147,6 +149,8 @@ def test_sharded_rollout_equals_one_device():
     assert len(one["returns"]) == 6  # 6 episodes on 4 devices: padded to 8, padding dropped
     assert one["lengths"] == [17] * 6  # masked after the limit
     assert one["compiled_in_run"] == four["compiled_in_run"] == []  # run.compile covered the sharded pieces too
+    for run in (one, four):  # one 8-step piece program, sharded or not (all end at 17: the remainder never runs)
+        assert run["plain_pieces_compiled"].count("jit(advance_pinned)") == 1, run["plain_pieces_compiled"]
     for run in (one, four):  # chunk_steps (pieces, stopping early) gives the one-call rollout, sharded too
         np.testing.assert_array_equal(run["chunked_lengths"], run["lengths"])
         np.testing.assert_allclose(run["chunked_returns"], run["returns"], rtol=1e-6)
@@ -239,7 +243,7 @@ def _compiled_programs(fn) -> list[str]:
 
 
 # make_rollout's jitted programs, by the names jax logs (a run also compiles single eager ops: padding, cuts)
-ROLLOUT_PROGRAMS = {"jit(reset)", "jit(run)", "jit(start)", "jit(advance)", "jit(<lambda>)"}
+ROLLOUT_PROGRAMS = {"jit(reset)", "jit(run)", "jit(start_pinned)", "jit(advance_pinned)", "jit(<lambda>)"}
 
 
 def test_compile_ahead_leaves_nothing_for_the_run_to_compile():

@@ -135,12 +135,39 @@ def _scan_rollout(env: Env, policy: Policy, num_steps: int, keep_trajectory: boo
     return run
 
 
-def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_trajectory: bool, out_sharding):
-    """`_scan_rollout` as jitted pieces of `chunk` steps: (params, env_state, keys, active, progress) -> RolloutResult."""
-    start, advance = make_stepper(env, policy, chunk, keep_trajectory)
-    start, advance = jax.jit(start), jax.jit(advance)
+def _pin(carry: RolloutCarry, shardings: tuple[NamedSharding, NamedSharding] | None) -> RolloutCarry:
+    """The carry with its batch-leading leaves sharded over episodes and the others replicated
+    (`shardings` = (batch, replicated); None on one device: unchanged)."""
+    if shardings is None:
+        return carry
+    batch, replicated = shardings
+    b = carry.active.shape[0]
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, batch if x.ndim >= 1 and x.shape[0] == b else replicated), carry)
+
+
+def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_trajectory: bool, out_sharding,
+                     shardings: tuple[NamedSharding, NamedSharding] | None = None):
+    """`_scan_rollout` as jitted pieces of `chunk` steps: (params, env_state, keys, active, progress) -> RolloutResult.
+
+    With `shardings` (several devices) every piece takes and gives its carry in one layout (`_pin`):
+    otherwise `start`'s fresh zeros come out replicated, a piece's sharded, and the first piece
+    compiles once more than the others."""
+
+    def pinned(stepper):
+        start, advance = stepper
+
+        def start_pinned(params, env_state, keys, active):
+            return _pin(start(params, env_state, keys, active), shardings)
+
+        def advance_pinned(params, carry):
+            carry, traj = advance(params, carry)
+            return _pin(carry, shardings), traj
+
+        return jax.jit(start_pinned), jax.jit(advance_pinned)
+
+    start, advance = pinned(make_stepper(env, policy, chunk, keep_trajectory))
     rest = num_steps % chunk
-    advance_rest = jax.jit(make_stepper(env, policy, rest, keep_trajectory)[1]) if rest else None
+    advance_rest = pinned(make_stepper(env, policy, rest, keep_trajectory))[1] if rest else None
     finish = jax.jit(lambda c, t: result_of(c, t), out_shardings=out_sharding)
     any_active = jax.jit(lambda c: jnp.any(c.active), out_shardings=out_sharding)  # readable on every process
 
@@ -176,7 +203,7 @@ def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_
 
         carry = outputs(start, params, env_state, keys, active)
         shardings = lambda tree: [x.sharding for x in jax.tree.leaves(tree)]
-        while True:  # the first piece takes start's carry, the others a piece's (the same once shardings agree)
+        while True:  # the first piece takes start's carry, the others a piece's (`_pin` makes them one layout)
             after, traj = outputs(advance, params, carry)
             if shardings(after) == shardings(carry):
                 break
@@ -263,7 +290,8 @@ def make_rollout(
                 progress(num_steps)
             return result
     else:
-        body = _chunked_rollout(env, policy, num_steps, min(chunk_steps, num_steps), keep_trajectory, out_sharding)
+        body = _chunked_rollout(env, policy, num_steps, min(chunk_steps, num_steps), keep_trajectory, out_sharding,
+                                (batch_sharding, replicated) if len(devices) > 1 else None)
 
     def prepare(rng, batch_size, params, init_state, repeats):
         """`run`'s arguments as the jitted program takes them: (params, env_state, keys, active), padded."""
