@@ -202,12 +202,10 @@ def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_
                                 jax.eval_shape(fn, *args), compiled.output_shardings)
 
         carry = outputs(start, params, env_state, keys, active)
-        shardings = lambda tree: [x.sharding for x in jax.tree.leaves(tree)]
-        while True:  # the first piece takes start's carry, the others a piece's (`_pin` makes them one layout)
-            after, traj = outputs(advance, params, carry)
-            if shardings(after) == shardings(carry):
-                break
-            carry = after
+        layout = lambda tree: [x.sharding for x in jax.tree.leaves(tree)]
+        after, traj = outputs(advance, params, carry)
+        if layout(after) != layout(carry):  # `_pin` makes start's carry and a piece's one layout; else both programs
+            after, traj = outputs(advance, params, after)
         outputs(any_active, after)
         if rest:
             after = outputs(advance_rest, params, after)[0]
