@@ -219,6 +219,10 @@ def test_chunked_rollout_equals_one_call_and_stops_when_all_ended():
         envs.make_rollout(env, pol, 30, chunk_steps=0)
 
 
+# make_rollout's jitted programs, by the names jax logs (a run also compiles single eager ops: padding, cuts)
+ROLLOUT_PROGRAMS = {"jit(reset)", "jit(run)", "jit(start_pinned)", "jit(advance_pinned)", "jit(<lambda>)"}
+
+
 def _compiled_programs(fn) -> list[str]:
     """The names of make_rollout's jitted programs (not eager single ops) XLA compiles while `fn()` runs."""
     import logging
@@ -241,9 +245,6 @@ def _compiled_programs(fn) -> list[str]:
         logger.removeHandler(grab)
     return [n for n in names if n in ROLLOUT_PROGRAMS]
 
-
-# make_rollout's jitted programs, by the names jax logs (a run also compiles single eager ops: padding, cuts)
-ROLLOUT_PROGRAMS = {"jit(reset)", "jit(run)", "jit(start_pinned)", "jit(advance_pinned)", "jit(<lambda>)"}
 
 
 def test_compile_ahead_leaves_nothing_for_the_run_to_compile():

@@ -192,20 +192,15 @@ def _chunked_rollout(env: Env, policy: Policy, num_steps: int, chunk: int, keep_
 
     def compile(params, env_state: State, keys: jax.Array, active: jax.Array) -> None:
         """Compile every piece `run` may call, from the argument shapes alone (on several devices with the
-        shardings each compiled piece gives its outputs, so the sharded run finds the programs it calls)."""
-
-        several = len(jax.tree.leaves(keys)[0].sharding.device_set) > 1
+        shardings each compiled piece gives its outputs, so the sharded run finds the programs it calls;
+        `_pin` gives start's carry and a piece's one layout, so one program serves every full piece)."""
 
         def outputs(fn, *args):  # compile fn for args; the avals of what it returns (sharded as on the devices)
             compiled = fn.lower(*args).compile()
-            return jax.tree.map(lambda a, sh: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sh if several else None),
+            return jax.tree.map(lambda a, sh: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sh if shardings else None),
                                 jax.eval_shape(fn, *args), compiled.output_shardings)
 
-        carry = outputs(start, params, env_state, keys, active)
-        layout = lambda tree: [x.sharding for x in jax.tree.leaves(tree)]
-        after, traj = outputs(advance, params, carry)
-        if layout(after) != layout(carry):  # `_pin` makes start's carry and a piece's one layout; else both programs
-            after, traj = outputs(advance, params, after)
+        after, traj = outputs(advance, params, outputs(start, params, env_state, keys, active))
         outputs(any_active, after)
         if rest:
             after = outputs(advance_rest, params, after)[0]
@@ -264,7 +259,7 @@ def make_rollout(
 
     `run.compile(rng, batch_size, params=None, init_state=None, repeats=1)` compiles ahead of time
     what `run` with arguments of those shapes executes, without running an episode: a timed run
-    then needs no warm-up run (and two programs can compile side by side, in threads).
+    then needs no warm-up run.
     """
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
