@@ -123,15 +123,21 @@ def run_in_pieces(env, policy, params, steps: int, chunk: int, seed: int):
     return compile_s, curve, carry
 
 
-def run_whole(env, policy, params, batch: int, steps: int, seed: int):
-    """(compile s, seconds, result) of one `steps`-step rollout of `batch` episodes: compiled ahead of time, then one timed run."""
+def run_whole(env, policy, params, batch: int, steps: int, seed: int, runs: int = 1):
+    """(compile s, seconds of each timed run, result) of a `steps`-step rollout of `batch` episodes.
+
+    Compiled ahead of time, so the first timed run is the program's first execution; `runs` > 1 times the
+    same rollout again, which shows what that first execution costs beyond the later ones."""
     run = envs.make_rollout(env, policy, steps)
     t0 = time.perf_counter()
     run.compile(jax.random.PRNGKey(seed), batch, params)  # ahead of time: no warm-up rollout
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    res = jax.block_until_ready(run(jax.random.PRNGKey(seed), batch, params))
-    return compile_s, time.perf_counter() - t0, res
+    seconds = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(run(jax.random.PRNGKey(seed), batch, params))
+        seconds.append(time.perf_counter() - t0)
+    return compile_s, seconds, res
 
 
 def plot_figure3(curves: dict, path: str, title: str) -> None:
@@ -175,6 +181,9 @@ def main(argv=None) -> int:
                     help="episodes run in --chunk pieces (Figure 3, Table II), as one call, or both (one call for EA only); "
                          "each way is one more compile")
     ap.add_argument("--batch", type=positive_int, nargs="*", default=[50, 1000])
+    ap.add_argument("--timed-runs", type=positive_int, default=1,
+                    help="timed runs of each batched and one-call episode rollout after its compile; the first is reported, "
+                         "the rest show what its first execution cost")
     ap.add_argument("--batched-steps", type=positive_int, nargs="*", default=None, help="steps timed per --batch (default 20)")
     ap.add_argument("--parts", default="ea_episode,dd_episode,batched,dt",
                     help="what to measure, in this order: comma list of ea_episode, dd_episode, batched, dt, ea_host, dd_host, "
@@ -262,8 +271,8 @@ def main(argv=None) -> int:
             print(json.dumps(row), flush=True)
             save()
         if args.episode_timing == "whole" or (args.episode_timing == "both" and name == "ensemble_action"):
-            comp, sec, res = run_whole(env, pol, params, 1, steps, args.seed)
-            row = dict(row, seconds=sec, compile_seconds=comp, replans=int(res.policy_state.replans[0]), timed_as="one call",
+            comp, secs, res = run_whole(env, pol, params, 1, steps, args.seed, args.timed_runs)
+            row = dict(row, seconds=secs[0], run_seconds=secs, compile_seconds=comp, replans=int(res.policy_state.replans[0]), timed_as="one call",
                        saved_nfe=float(saved_nfe(res.policy_state)[0]), episode_length=int(res.lengths[0]))
             out["episode"].append(row)
             print(json.dumps(row), flush=True)
@@ -271,9 +280,9 @@ def main(argv=None) -> int:
     def part_batched() -> None:
         for b, steps in zip(args.batch, batched_steps):
             for name, pol in (("dd", dd), ("ensemble_action", ea)):
-                comp, sec, res = run_whole(env, pol, params, b, steps, args.seed)
+                comp, secs, res = run_whole(env, pol, params, b, steps, args.seed, args.timed_runs)
                 ps = res.policy_state
-                row = {"env": args.env, "B": b, "method": name, "seconds_per_step": sec / steps, "saved_nfe": float(np.mean(np.asarray(saved_nfe(ps)))),
+                row = {"env": args.env, "B": b, "method": name, "seconds_per_step": secs[0] / steps, "run_seconds": secs, "saved_nfe": float(np.mean(np.asarray(saved_nfe(ps)))),
                        # one call = one batched denoiser evaluation (both guidance passes); rows count examples
                        "denoiser_calls": int(ps.sampler_calls) * scfg.steps,
                        "denoiser_rows": int(ps.sampler_rows) * pcfg.nfe_per_plan,
@@ -335,6 +344,10 @@ def markdown(out: dict, meta: dict) -> str:
     if out["episode"]:
         lines += ["| episode, B = 1 | steps | seconds | timed as | replans | saved NFE | compile s |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['timed_as']} | {r['replans']} | {r['saved_nfe']:.3f} | {r['compile_seconds']:.1f} |" for r in out["episode"]]
+        later = [r for r in out["episode"] if len(r.get("run_seconds", ())) > 1]
+        if later:
+            lines += ["", "| episode, B = 1 | seconds of the later timed runs of the one call (the first is above) |", "|---|---|"]
+            lines += [f"| {r['method']} | {', '.join(f'{t:.3f}' for t in r['run_seconds'][1:])} |" for r in later]
         lines.append("")
     if out["batched"]:
         lines += ["| B | method | s / env step | EA/DD | 1.5(1-saved)+0.02 | saved NFE | denoiser calls | compile s |", "|---|---|---|---|---|---|---|---|"]
@@ -343,6 +356,10 @@ def markdown(out: dict, meta: dict) -> str:
             ratio = f"{r['seconds_per_step'] / dd['seconds_per_step']:.3f}" if dd else "-"
             lines.append(f"| {r['B']} | {r['method']} | {r['seconds_per_step']:.4g} | {ratio} | {1.5 * (1 - r['saved_nfe']) + 0.02:.3f} | "
                          f"{r['saved_nfe']:.3f} | {r['denoiser_calls']:,} | {r['compile_seconds']:.1f} |")
+        later = [(r["B"], r["method"], [t / r["steps"] for t in r["run_seconds"][1:]]) for r in out["batched"] if len(r.get("run_seconds", ())) > 1]
+        if later:
+            lines += ["", "| B | method | s / env step of the later timed runs (the first is above) |", "|---|---|---|"]
+            lines += [f"| {b} | {m} | {', '.join(f'{t:.4g}' for t in ts)} |" for b, m, ts in later]
     return "\n".join(lines) + "\n"
 
 

@@ -109,7 +109,8 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     np.save(ro, np.random.default_rng(0).normal(size=(10, 4, 11)).astype(np.float32))
     assert timing.main(["--dim", "8", "--K", "3", "--horizon", "8", "--episode-steps", "20", "--chunk", "10",
                         "--table-steps", "10", "--parts", "ea_episode,ea_host,ea_split", "--episode-timing", "whole",
-                        "--delta", "1e9", "--random-obs", str(ro), "--conv-impl", "matmul", "--out", str(out)]) == 0
+                        "--delta", "1e9", "--random-obs", str(ro), "--conv-impl", "matmul", "--timed-runs", "2",
+                        "--out", str(out)]) == 0
     rows = json.loads((out / "episode_timing.json").read_text())
     assert {r["sample_dtype"] for r in rows} == {"float32"}  # bf16 sampling: test_diffusion (bf16 is slow on CPU)
     assert {r["conv_impl"] for r in rows} == {"matmul"}  # the U-Net's convolutions as GEMMs (nets/conv.py)
@@ -125,6 +126,9 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     assert row["method"] == "ensemble_action" and row["steps"] == 20 and row["episode_length"] == 20
     # delta so high that only a plan running out replans: the first plan, then one per horizon of 8 steps
     assert row["replans"] == 3 and row["seconds"] > 0
+    # --timed-runs 2: the one call timed twice after its compile, the first reported (its first execution)
+    assert len(row["run_seconds"]) == 2 and row["seconds"] == row["run_seconds"][0] and min(row["run_seconds"]) > 0
+    assert "later timed runs" in (out / "timing.md").read_text()
     assert json.loads((out / "table2.json").read_text()) == []
 
 

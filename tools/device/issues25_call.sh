@@ -10,6 +10,7 @@
 #   2. issue 5: bench_host_step.py, what one planless step costs piece by piece (never run on a GPU);
 #   3. issue 5: batched EA and DD at B = 1000 with stage 0's fastest 2000-row forward (MJX, unrolled line
 #      searches): does it bring EA/DD under 1.5 (1 - saved) + 0.02 (float32 with cuDNN: 0.905)?
+#      Each rollout is timed twice after run.compile: what the first execution costs (session 33's open question).
 #   4. issue 2: bench_env hopper B = 8192 with MJX's RK4 unroll of 3 against the rolled loop (1).
 # Carry .whl and .data/random_obs_hopper.npy; `bash tools/device/slim_tree.sh on` first.
 # $OUT: bench_training_conv.json, episode_timing_split{,_fastest}.json, bench_host_step.json, batched_timing_fastest.json,
@@ -40,7 +41,7 @@ cp /tmp/th_split_mm/episode_timing.json "$OUT/episode_timing_split_fastest.json"
 stage 100 python3 experiments/bench_host_step.py $RO --out /tmp/bhs > /tmp/logs/bench_host_step.log 2>&1
 echo "bench_host_step rc=$? at $(( $(date +%s) - START )) s"
 cp /tmp/bhs/bench_host_step.json "$OUT/" 2>/dev/null
-stage 210 python3 $common --unroll-ls $(fastest 2000) --parts batched --batch 1000 --batched-steps 5 \
+stage 210 python3 $common --unroll-ls $(fastest 2000) --parts batched --batch 1000 --batched-steps 5 --timed-runs 2 \
   --out /tmp/b_bf16 > /tmp/logs/batched_bf16.log 2>&1; echo "batched_fastest rc=$? at $(( $(date +%s) - START )) s"
 cp /tmp/b_bf16/batched_timing.json "$OUT/batched_timing_fastest.json" 2>/dev/null
 stage 150 python3 experiments/bench_env.py --no-gym --env hopper --batch 8192 --steps 100 --ls-iterations 8 --unroll-ls \
