@@ -9,7 +9,7 @@
 # tools/device/table1_grids.sh, on the still-warm machine, runs the rest (hopper-ME, walker2d-MR) from
 # runs/device_models/ (git-ignored, kept between calls).
 # Carry .whl and .data/packed (pack_datasets.py); `slim_tree.sh on` keeping GRIDS' ensemble_nll.msgpack
-# (59 MiB in all, measured). $OUT: the diffusers of GRIDS (dd_<env>-<dataset>.msgpack: 64 MiB come back per call,
+# (59 MiB in all when this was written; 62.5 MiB in session 34 with mujoco 4.2.0's wheels: 25.6 tree + 36.9 carry). $OUT: the diffusers of GRIDS (dd_<env>-<dataset>.msgpack: 64 MiB come back per call,
 # so the fifth, walker2d-MR's, waits in runs/device_models/), summary.md, results.tar (logs, grids).
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs /tmp/grid runs/device_models
