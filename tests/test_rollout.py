@@ -246,7 +246,6 @@ def _compiled_programs(fn) -> list[str]:
     return [n for n in names if n in ROLLOUT_PROGRAMS]
 
 
-
 def test_compile_ahead_leaves_nothing_for_the_run_to_compile():
     """`run.compile(...)` compiles what `run` with the same arguments executes, one call or in pieces
     (with a remainder piece and a trajectory); the run then compiles no program."""
