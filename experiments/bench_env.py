@@ -1,7 +1,7 @@
 """Benchmark: env-steps/s of the batched MJX env vs Gymnasium's CPU env in a Python loop.
 
 Usage: python experiments/bench_env.py [--env hopper] [--batch 1 64 1024 8192] [--steps 1000]
-       [--ls-iterations 8 0] [--unroll-ls] [--fixed-newton 0 8] [--no-gym] [--out DIR] [--tag NAME]
+       [--ls-iterations 8 0] [--unroll-ls] [--fixed-newton 0 8] [--repeats 2] [--no-gym] [--out DIR] [--tag NAME]
 Writes a JSON list and a markdown table (with the device each row ran on) to --out.
 """
 
@@ -23,23 +23,27 @@ from jaxplan.provenance import cpu_name, device_name
 
 
 def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrides) -> dict:
-    """Steps/s of `steps` jitted, vmapped env steps with uniform random actions."""
+    """Steps/s of `steps` jitted, vmapped env steps with uniform random actions (the best of `repeats` runs).
+
+    The rollout is compiled ahead of time (`run.compile`), so no warm-up rollout is spent and the first
+    timed run is the program's first execution; every run's seconds are kept (`run_seconds`)."""
     env = envs.make(name, episode_length=None, **env_overrides)
     pol = envs.per_episode_policy(
         lambda p, o, k: jax.random.uniform(k, (env.action_size,), minval=-1.0, maxval=1.0)
     )
     run = envs.make_rollout(env, pol, steps)
     t0 = time.perf_counter()
-    jax.block_until_ready(run(jax.random.PRNGKey(0), batch))
+    run.compile(jax.random.PRNGKey(0), batch)
     compile_s = time.perf_counter() - t0
-    best = float("inf")
+    seconds = []
     for r in range(repeats):
         t0 = time.perf_counter()
         jax.block_until_ready(run(jax.random.PRNGKey(r + 1), batch))
-        best = min(best, time.perf_counter() - t0)
+        seconds.append(time.perf_counter() - t0)
+    best = min(seconds)
     return {
-        "env": name, "impl": "mjx", "B": batch, "steps": steps, "seconds": best,
-        "steps_per_s": batch * steps / best, "first_call_s": compile_s, "device": device_name(),
+        "env": name, "impl": "mjx", "B": batch, "steps": steps, "seconds": best, "run_seconds": seconds,
+        "steps_per_s": batch * steps / best, "compile_s": compile_s, "device": device_name(),
         "ls_iterations": int(env.mj_model.opt.ls_iterations), "solver_iterations": int(env.mj_model.opt.iterations),
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll_line_search": bool(env.config.unroll_line_search),
         "fixed_newton_iterations": env.config.fixed_newton_iterations, "rk4_unroll": env.rk4_unroll,
@@ -65,14 +69,16 @@ def bench_gymnasium(name: str, steps: int) -> dict:
             g.reset()
     sec = time.perf_counter() - t0
     return {"env": name, "impl": "gymnasium-cpu", "B": 1, "steps": steps, "seconds": sec,
-            "steps_per_s": steps / sec, "first_call_s": 0.0, "device": cpu_name()}
+            "steps_per_s": steps / sec, "run_seconds": [sec], "compile_s": 0.0, "device": cpu_name()}
 
 
-def main() -> None:
+def main(argv=None) -> int:
+    """Time every configuration asked for; write the JSON and the table after each row."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", nargs="+", default=["hopper"], choices=envs.names())
     ap.add_argument("--batch", type=positive_int, nargs="+", default=[1, 64, 1024, 8192])
     ap.add_argument("--steps", type=positive_int, default=1000, help="env steps per timed rollout")
+    ap.add_argument("--repeats", type=positive_int, default=2, help="timed runs per MJX row (the best is reported)")
     ap.add_argument("--gym-steps", type=positive_int, default=20000)
     ap.add_argument("--out", default="out/bench_env")
     ap.add_argument("--ls-iterations", type=non_negative_int, nargs="+", default=[8],
@@ -84,7 +90,7 @@ def main() -> None:
                     help="LocomotionConfig.rk4_unroll values (0: the default, 1 on the CPU and MJX's 3 elsewhere)")
     ap.add_argument("--no-gym", action="store_true", help="skip the Gymnasium CPU row")
     ap.add_argument("--tag", default="", help="suffix of the output file names")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     rows = []
     stem = os.path.join(args.out, "bench_env" + (f"_{args.tag}" if args.tag else ""))
@@ -92,12 +98,12 @@ def main() -> None:
     def write():  # after every row, so a run cut short keeps what it measured
         with open(stem + ".json", "w") as f:
             json.dump(rows, f, indent=1)
-        lines = ["| env | implementation | ls iters | unrolled ls | fixed Newton | RK4 unroll | B | env-steps/s | first call (compile) s | device |",
-                 "|---|---|---|---|---|---|---|---|---|---|"]
+        lines = ["| env | implementation | ls iters | unrolled ls | fixed Newton | RK4 unroll | B | env-steps/s | first run s | compile s | device |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             lines.append(f"| {r['env']} | {r['impl']} | {r.get('ls_iterations', '-')} | {r.get('unroll_line_search', '-')} | "
                          f"{r.get('fixed_newton_iterations') or '-'} | {r.get('rk4_unroll', '-')} | {r['B']} | "
-                         f"{r['steps_per_s']:,.0f} | {r['first_call_s']:.1f} | {r['device']} |")
+                         f"{r['steps_per_s']:,.0f} | {r['run_seconds'][0]:.3f} | {r['compile_s']:.1f} | {r['device']} |")
         with open(stem + ".md", "w") as f:
             f.write("\n".join(lines) + "\n")
         return "\n".join(lines)
@@ -113,12 +119,13 @@ def main() -> None:
             for fixed in args.fixed_newton:
                 for rk4 in args.rk4_unroll:
                     for b in args.batch:
-                        rows.append(bench_mjx(name, b, args.steps, ls_iterations=ls or None, unroll_line_search=args.unroll_ls,
+                        rows.append(bench_mjx(name, b, args.steps, args.repeats, ls_iterations=ls or None, unroll_line_search=args.unroll_ls,
                                               fixed_newton_iterations=fixed or None, rk4_unroll=rk4 or None))
                         print(rows[-1], flush=True)
                         write()
     print(write())
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

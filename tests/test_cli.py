@@ -152,6 +152,23 @@ def test_bench_host_step_times_every_piece_of_a_host_step(tmp_path):
     assert "| split_replan |" in (out / "bench_host_step.md").read_text()
 
 
+def test_bench_env_compiles_ahead_and_keeps_every_timed_run(tmp_path):
+    """bench_env.py end to end at tiny size: the MJX row's best of --repeats runs and the Gymnasium row."""
+    import json
+    import bench_env
+    out = tmp_path / "be"
+    assert bench_env.main(["--env", "hopper", "--batch", "2", "--steps", "3", "--repeats", "2", "--gym-steps", "30",
+                           "--out", str(out)]) == 0
+    gym, mjx = json.loads((out / "bench_env.json").read_text())
+    assert gym["impl"] == "gymnasium-cpu" and gym["steps"] == 30 and gym["run_seconds"] == [gym["seconds"]]
+    assert mjx["impl"] == "mjx" and (mjx["B"], mjx["steps"]) == (2, 3) and mjx["compile_s"] > 0
+    assert len(mjx["run_seconds"]) == 2 and mjx["seconds"] == min(mjx["run_seconds"]) > 0
+    assert mjx["steps_per_s"] == pytest.approx(2 * 3 / mjx["seconds"])
+    assert mjx["ls_iterations"] == 8 and mjx["rk4_unroll"] == 1  # the CPU's rolled RK4 loop
+    table = (out / "bench_env.md").read_text().splitlines()
+    assert "first run s" in table[0] and len(table) == 4
+
+
 def test_bench_training_forward_rows_keep_the_schema_the_device_script_reads(tmp_path):
     """bench_training.py sampling/forward at smoke size, both convolution impls; issues25_call.sh's
     `fastest` picks the --sample-dtype/--conv-impl of the fastest forward by these keys."""
