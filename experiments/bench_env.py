@@ -32,14 +32,7 @@ def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrid
         lambda p, o, k: jax.random.uniform(k, (env.action_size,), minval=-1.0, maxval=1.0)
     )
     run = envs.make_rollout(env, pol, steps)
-    t0 = time.perf_counter()
-    run.compile(jax.random.PRNGKey(0), batch)
-    compile_s = time.perf_counter() - t0
-    seconds = []
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(jax.random.PRNGKey(r + 1), batch))
-        seconds.append(time.perf_counter() - t0)
+    compile_s, seconds, _ = envs.time_rollout(run, batch, [jax.random.PRNGKey(r + 1) for r in range(repeats)])
     best = min(seconds)
     return {
         "env": name, "impl": "mjx", "B": batch, "steps": steps, "seconds": best, "run_seconds": seconds,

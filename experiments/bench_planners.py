@@ -49,15 +49,8 @@ def build(args, env):
 def time_rollout(env, policy, params, batch, steps, reps=1):
     """(compile seconds, best run seconds, result) of a `steps`-step rollout, compiled ahead of time."""
     run = envs.make_rollout(env, policy, steps)
-    t0 = time.perf_counter()
-    run.compile(jax.random.PRNGKey(11), batch, params)  # no warm-up rollout
-    compile_s = time.perf_counter() - t0
-    best, res = float("inf"), None
-    for r in range(reps):
-        t0 = time.perf_counter()
-        res = jax.block_until_ready(run(jax.random.PRNGKey(11 + r), batch, params))
-        best = min(best, time.perf_counter() - t0)
-    return compile_s, best, res
+    compile_s, seconds, res = envs.time_rollout(run, batch, [jax.random.PRNGKey(11 + r) for r in range(reps)], params)
+    return compile_s, min(seconds), res
 
 
 def main() -> None:

@@ -128,16 +128,7 @@ def run_whole(env, policy, params, batch: int, steps: int, seed: int, runs: int 
 
     Compiled ahead of time, so the first timed run is the program's first execution; `runs` > 1 times the
     same rollout again, which shows what that first execution costs beyond the later ones."""
-    run = envs.make_rollout(env, policy, steps)
-    t0 = time.perf_counter()
-    run.compile(jax.random.PRNGKey(seed), batch, params)  # ahead of time: no warm-up rollout
-    compile_s = time.perf_counter() - t0
-    seconds = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        res = jax.block_until_ready(run(jax.random.PRNGKey(seed), batch, params))
-        seconds.append(time.perf_counter() - t0)
-    return compile_s, seconds, res
+    return envs.time_rollout(envs.make_rollout(env, policy, steps), batch, [jax.random.PRNGKey(seed)] * runs, params)
 
 
 def plot_figure3(curves: dict, path: str, title: str) -> None:

@@ -271,6 +271,25 @@ def test_compile_ahead_leaves_nothing_for_the_run_to_compile():
     assert _compiled_programs(lambda: fresh(jax.random.PRNGKey(1), 6, jnp.float32(0.5)))
 
 
+def test_time_rollout_compiles_ahead_then_times_one_run_per_key():
+    """`time_rollout`: the compile first, then one timed run per key, none of which compiles; the last
+    run's result is the last key's; no key is an error."""
+    from toy_env import PointMass
+
+    env = PointMass(episode_length=9)
+    pol = envs.Policy(lambda p, o, k: (), lambda p, s, o, a, k: (jax.vmap(lambda kk: jax.random.uniform(kk, (2,)))(k) * p, s))
+    run = envs.make_rollout(env, pol, 9)
+    keys = [jax.random.PRNGKey(1), jax.random.PRNGKey(2)]
+    comp, seconds, res = envs.time_rollout(run, 4, keys, jnp.float32(0.5))
+    assert comp > 0 and len(seconds) == 2 and min(seconds) > 0
+    again = []
+    assert _compiled_programs(lambda: again.append(run(keys[1], 4, jnp.float32(0.5)))) == []  # compiled ahead
+    np.testing.assert_array_equal(res.returns, again[0].returns)
+    assert not np.array_equal(res.returns, run(keys[0], 4, jnp.float32(0.5)).returns)  # the keys differ
+    with pytest.raises(ValueError, match="at least one key"):
+        envs.time_rollout(run, 4, [], jnp.float32(0.5))
+
+
 def test_repeats_run_the_same_episodes_under_each_copy():
     """repeats=R: copy k of episode i starts where episode i does and draws its keys, so only params differ."""
     from toy_env import PointMass

@@ -15,6 +15,7 @@ from jaxplan.envs.rollout import (
     per_episode_policy,
     result_of,
     rollout,
+    time_rollout,
 )
 from jaxplan.envs.scores import REF_MAX_SCORE, REF_MIN_SCORE, normalized_score
 from jaxplan.envs.walker2d import Walker2d
@@ -59,4 +60,5 @@ __all__ = [
     "normalized_score",
     "per_episode_policy",
     "rollout",
+    "time_rollout",
 ]

@@ -14,7 +14,8 @@ episodes share its batch (or its device). ``active`` is False for episodes that 
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+import time
+from typing import Any, Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -336,6 +337,24 @@ def make_rollout(
 
     run.compile = compile
     return run
+
+
+def time_rollout(run: Callable, batch_size: int, keys: Sequence[jax.Array], params: Any = None) -> tuple[float, list[float], RolloutResult]:
+    """(compile s, seconds of each run, last result) of a `make_rollout` run compiled ahead of time, then run once per key.
+
+    No warm-up rollout: the first timed run is the program's first execution, and no run's seconds
+    include the compile (which needs only the shapes, so any key of the list serves for it)."""
+    if not len(keys):
+        raise ValueError("time_rollout needs at least one key (one timed run)")
+    t0 = time.perf_counter()
+    run.compile(keys[0], batch_size, params)
+    compile_s = time.perf_counter() - t0
+    seconds, res = [], None
+    for key in keys:
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(run(key, batch_size, params))
+        seconds.append(time.perf_counter() - t0)
+    return compile_s, seconds, res
 
 
 def rollout(env: Env, policy: Policy, rng: jax.Array, batch_size: int, num_steps: int, params: Any = None, **kw) -> RolloutResult:
