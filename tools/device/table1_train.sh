@@ -36,6 +36,8 @@ warm() {
 warm hopper medium & w1=$!
 warm walker2d medium & w2=$!
 wait $train; grep -v -i warp /tmp/logs/train.log | tail -12
+# The diffusers go into $OUT as soon as they exist, so a call cut short before the grids end still returns them.
+for name in $GRIDS; do cp runs/device_models/dd_$name.msgpack "$OUT/" 2>/dev/null; done
 wait $w1 $w2
 cp /tmp/train_out/logs.tgz /tmp/logs/train_logs.tgz 2>/dev/null
 export GFRAC=0.2; pids=()
@@ -45,7 +47,6 @@ for name in $GRIDS; do
   pids+=($!)
 done
 wait "${pids[@]}"
-for name in $GRIDS; do cp runs/device_models/dd_$name.msgpack "$OUT/" 2>/dev/null; done
 cp /tmp/summary.md "$OUT/" 2>/dev/null
 cp -r /tmp/grid /tmp/logs/ 2>/dev/null
 tar cf "$OUT/results.tar" -C /tmp logs
