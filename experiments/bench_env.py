@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fixed-newton", type=non_negative_int, nargs="+", default=[0],
                     help="LocomotionConfig.fixed_newton_iterations values to time (0: MJX's while_loop)")
     ap.add_argument("--rk4-unroll", type=non_negative_int, nargs="+", default=[0],
-                    help="LocomotionConfig.rk4_unroll values (0: the default, 1 on the CPU and MJX's 3 elsewhere)")
+                    help="LocomotionConfig.rk4_unroll values (0: the default, 1, the rolled loop; 3 is MJX's own)")
     ap.add_argument("--no-gym", action="store_true", help="skip the Gymnasium CPU row")
     ap.add_argument("--tag", default="", help="suffix of the output file names")
     args = ap.parse_args(argv)

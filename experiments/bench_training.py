@@ -34,7 +34,7 @@ import numpy as np
 from jaxplan.cli import positive_int
 from jaxplan.data import Dataset, fit_normalizer
 from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule, nfe_per_plan
-from jaxplan.nets import CONV_IMPLS, count_params, dummy_unet_inputs, make_unet, unet_forward_flops
+from jaxplan.nets import CONV_IMPL_NAMES, count_params, dummy_unet_inputs, make_unet, unet_forward_flops
 from jaxplan.planners.build import denoiser
 from jaxplan.provenance import device_name
 from jaxplan.training import (
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sample-batches", type=positive_int, nargs="+", default=[1, 100], help="plan-sampling batch sizes")
     p.add_argument("--forward-rows", type=positive_int, nargs="+", default=[2, 20, 100, 200, 400, 2000],
                    help="rows per timed U-Net forward (a guided plan step of B episodes has 2B rows)")
-    p.add_argument("--conv-impls", nargs="+", default=["xla"], choices=sorted(CONV_IMPLS),
+    p.add_argument("--conv-impls", nargs="+", default=["xla"], choices=CONV_IMPL_NAMES,
                    help="how the U-Net's convolutions are computed in the sampling and forward rows")
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))

@@ -52,11 +52,12 @@ def run_with_bar(run: Callable[..., Any], args: tuple, steps: int, desc: str, pr
 
 def add_denoiser_flags(ap: argparse.ArgumentParser) -> None:
     """--conv-impl and --sample-dtype: how the U-Net computes while planning (same checkpoint)."""
-    from jaxplan.nets import CONV_IMPLS
+    from jaxplan.nets import CONV_IMPL_NAMES
     from jaxplan.planners.build import SAMPLE_DTYPES
 
-    ap.add_argument("--conv-impl", default="xla", choices=sorted(CONV_IMPLS),
-                    help="U-Net convolutions: XLA's (default) or one GEMM each (jaxplan.nets.conv)")
+    ap.add_argument("--conv-impl", default="xla", choices=CONV_IMPL_NAMES,
+                    help="U-Net convolutions: XLA's (default), one GEMM each (jaxplan.nets.conv), or auto "
+                         "(GEMMs for calls of at most 1000 rows on a GPU, faster there in session 43)")
     ap.add_argument("--sample-dtype", default="float32", choices=SAMPLE_DTYPES,
                     help="operand dtype of the U-Net's convolutions and matmuls while sampling")
 

@@ -166,7 +166,7 @@ def test_bench_env_compiles_ahead_and_keeps_every_timed_run(tmp_path):
     assert len(mjx["run_seconds"]) == 2 and mjx["seconds"] == min(mjx["run_seconds"]) > 0
     assert mjx["run_seconds"][0] < mjx["compile_s"] / 2  # the first timed run reused the ahead-of-time program
     assert mjx["steps_per_s"] == pytest.approx(2 * 3 / mjx["seconds"])
-    assert mjx["ls_iterations"] == 8 and mjx["rk4_unroll"] == (1 if jax.default_backend() == "cpu" else 3)  # rolled on the CPU
+    assert mjx["ls_iterations"] == 8 and mjx["rk4_unroll"] == 1  # rolled by default
     table = (out / "bench_env.md").read_text().splitlines()
     assert "first run s" in table[0] and len(table) == 4
 

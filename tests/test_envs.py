@@ -130,7 +130,7 @@ def test_unrolled_line_search_fixed_newton_and_rk4_unroll_give_the_same_states_a
 
     # 4 line-search steps (what these models need at most) keep the unrolled program small to compile.
     base_env = envs.make("hopper", ls_iterations=4)
-    assert base_env.rk4_unroll == 1  # the CPU default: RK4's stages as a rolled loop
+    assert base_env.rk4_unroll == 1  # the default: RK4's stages as a rolled loop
     unrolled_env = envs.make("hopper", unroll_line_search=True, ls_iterations=4, rk4_unroll=MJX_RK4_UNROLL)
     fixed_env = envs.make("hopper", fixed_newton_iterations=6, ls_iterations=4)
     programs = [lowered(base_env), lowered(unrolled_env), lowered(fixed_env)]  # patches act while tracing
@@ -146,8 +146,7 @@ def test_unrolled_line_search_fixed_newton_and_rk4_unroll_give_the_same_states_a
         envs.make("hopper", fixed_newton_iterations=0)
     with pytest.raises(ValueError, match="rk4_unroll"):
         envs.make("hopper", rk4_unroll=0)
-    assert resolve_rk4_unroll(None, "cpu") == 1 and resolve_rk4_unroll(None, "gpu") == MJX_RK4_UNROLL
-    assert resolve_rk4_unroll(2, "gpu") == 2
+    assert resolve_rk4_unroll(None) == 1 and resolve_rk4_unroll(2) == 2 and resolve_rk4_unroll(MJX_RK4_UNROLL) == 3
 
 
 def test_solver_patches_name_the_missing_mjx_internal(monkeypatch):

@@ -151,6 +151,23 @@ def test_matmul_convolutions_give_the_same_unet(tiny):
         np.testing.assert_allclose(matmul.apply(params, *args), apply(params, *args), rtol=1e-4, atol=1e-5)
 
 
+def test_auto_convolutions_pick_gemms_for_small_gpu_calls_only(tiny):
+    """conv_impl="auto": "matmul" on a GPU up to AUTO_MATMUL_MAX_ROWS rows, "xla" above and on other backends."""
+    from jaxplan.nets import AUTO_MATMUL_MAX_ROWS, resolve_conv_impl
+
+    assert resolve_conv_impl("auto", 2, "gpu") == "matmul"
+    assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS, "gpu") == "matmul"
+    assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS + 1, "gpu") == "xla"
+    assert resolve_conv_impl("auto", 2, "cpu") == "xla" and resolve_conv_impl("auto", 2, "tpu") == "xla"
+    assert resolve_conv_impl("matmul", 10**6, "cpu") == "matmul" and resolve_conv_impl("xla", 2, "gpu") == "xla"
+    # The same parameters run under "auto"; here (the test's backend) it is the resolved form's output.
+    _, params, apply = tiny
+    x = jax.random.normal(jax.random.key(3), (2, TINY.horizon, TINY.obs_dim))
+    args = (x, jnp.array([1, 4]), jnp.full((2, 1), 0.5), jnp.array([1.0, 0.0]))
+    want = make_unet(TINY, conv_impl=resolve_conv_impl("auto", 2, jax.default_backend())).apply(params, *args)
+    np.testing.assert_array_equal(make_unet(TINY, conv_impl="auto").apply(params, *args), want)
+
+
 def test_default_param_count():
     cfg = UnetConfig(obs_dim=11)
     n = unet_param_count(cfg)

@@ -8,10 +8,12 @@ hopper and walker2d rollouts by 26-35% (hopper at B = 1: 58.1 -> 39.0 s) and ran
 (docs/benchmarks.md, session 20); the trajectories agree to float32 rounding (6e-8 after one
 step: XLA fuses the rolled loop differently), far inside the Gymnasium parity tolerances.
 
+On an H100 (session 43, hopper, B = 8192 and B = 1) the rolled loop stepped as fast as MJX's
+unroll of 3 (378,845 against 376,620 env-steps/s; 123 against 125) and compiled 32-38% faster
+(43.0 against 63.5 s; 45.1 against 73.1 s), so it is the default on every backend.
+
 `rk4_unroll(n)` is a scoped patch (`mjx_patch.py`): active only while the env's physics is being
-traced, restored afterwards. `resolve_rk4_unroll` picks the default: rolled
-(1) when tracing for the CPU, where compile time dominates, MJX's own (3) on accelerators,
-where the GPU timings in docs/ were measured.
+traced, restored afterwards. `resolve_rk4_unroll` checks a configured unroll and gives the default.
 """
 
 from __future__ import annotations
@@ -27,13 +29,16 @@ from jaxplan.envs.mjx_patch import JaxWith, LaxWith, patched
 MJX_RK4_UNROLL = 3  # what mujoco-mjx's rungekutta4 passes to lax.scan
 
 
-def resolve_rk4_unroll(unroll: int | None, backend: str) -> int:
-    """The RK4 loop's unroll: `unroll` itself, or when None 1 on the "cpu" backend and MJX's 3 elsewhere."""
+DEFAULT_RK4_UNROLL = 1  # the rolled loop: same steps/s as MJX's 3 on an H100, compiles faster everywhere
+
+
+def resolve_rk4_unroll(unroll: int | None) -> int:
+    """The RK4 loop's unroll: `unroll` itself (>= 1), or DEFAULT_RK4_UNROLL (rolled) when None."""
     if unroll is not None:
         if int(unroll) < 1:
             raise ValueError(f"rk4_unroll must be >= 1 or None, got {unroll}")
         return int(unroll)
-    return 1 if backend == "cpu" else MJX_RK4_UNROLL
+    return DEFAULT_RK4_UNROLL
 
 
 @contextlib.contextmanager

@@ -68,8 +68,8 @@ class LocomotionConfig:
     # read-back of the stopping test per iteration on a GPU. None keeps MJX's while_loop.
     fixed_newton_iterations: int | None = None
     # Unroll of MJX's RK4 stage loop (`compact_rk4.py`): 3 is MJX's own (four `forward`
-    # copies per physics step), 1 compiles 26-35% faster on the CPU with the same arithmetic
-    # (agreeing to float32 rounding). None: 1 on the CPU, 3 on accelerators.
+    # copies per physics step), 1 compiles 26-35% faster on the CPU and 32-38% on an H100 with
+    # the same arithmetic (agreeing to float32 rounding) and the same H100 steps/s. None: 1.
     rk4_unroll: int | None = None
 
 
@@ -98,7 +98,7 @@ class LocomotionEnv(Env):
         # This process's first device: MJX's default, jax.devices()[0], belongs to process 0
         # when jax.distributed runs several (the same device on one host).
         self._device = jax.local_devices()[0]
-        self._rk4_unroll = resolve_rk4_unroll(config.rk4_unroll, self._device.platform)
+        self._rk4_unroll = resolve_rk4_unroll(config.rk4_unroll)
         self.sys = mjx.put_model(self.mj_model, device=self._device)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         self._init_qvel = jnp.zeros(self.mj_model.nv, dtype=jnp.float32)

@@ -8,7 +8,10 @@ from jaxplan.nets.ensemble import make_ensemble as make_ensemble
 from jaxplan.nets.ensemble import member_losses as member_losses
 from jaxplan.nets.ensemble import predict as predict
 from jaxplan.nets.mlp import MLP as MLP
+from jaxplan.nets.conv import AUTO_MATMUL_MAX_ROWS as AUTO_MATMUL_MAX_ROWS
 from jaxplan.nets.conv import conv1d_as_matmul as conv1d_as_matmul
+from jaxplan.nets.conv import resolve_conv_impl as resolve_conv_impl
+from jaxplan.nets.unet import CONV_IMPL_NAMES as CONV_IMPL_NAMES
 from jaxplan.nets.unet import CONV_IMPLS as CONV_IMPLS
 from jaxplan.nets.unet import TemporalUnet as TemporalUnet
 from jaxplan.nets.unet import UnetConfig as UnetConfig
@@ -20,6 +23,8 @@ from jaxplan.nets.unet import unet_forward_flops as unet_forward_flops
 from jaxplan.nets.unet import unet_param_count as unet_param_count
 
 __all__ = [
+    "AUTO_MATMUL_MAX_ROWS",
+    "CONV_IMPL_NAMES",
     "CONV_IMPLS",
     "Ensemble",
     "EnsembleConfig",

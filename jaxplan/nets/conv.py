@@ -4,10 +4,13 @@ At one episode (B = 1, a 2-row guided U-Net call) session 13 measured 88.6 ms pe
 an H100, 45x its FLOP floor, with or without bfloat16 and CUDA graphs, and float32 convolutions at
 200 rows ran at 27 TFLOP/s against 315 for float32 matmuls. Written as a single
 [B * L_out, k * C_in] x [k * C_in, C_out] product, a convolution becomes a GEMM for XLA's GEMM
-autotuner (cuBLAS or Triton, split-K included); whether that is faster on the GPU is not measured
-yet (docs/benchmarks.md, "Session 23"; on a 2-core CPU it is not). ``make_unet(config,
-conv_impl="matmul")`` uses it for every convolution of the U-Net; the parameters are the same
-arrays as with ``"xla"``, so any checkpoint runs under either.
+autotuner (cuBLAS or Triton, split-K included). On an H100 (session 43, the paper-size U-Net, one
+float32 forward) it was 4.1x faster than XLA's convolutions at 100 rows (3.26 against 13.34 ms),
+5.1x at 200 and 1.14x at 1000, but 1.46x slower at 2000 (35.5 against 24.4 ms); on a 2-core CPU
+it is no faster (docs/benchmarks.md, "Session 23" and "Session 43"). ``make_unet(config,
+conv_impl="matmul")`` uses it for every convolution of the U-Net, ``conv_impl="auto"`` where
+`resolve_conv_impl` says it pays; the parameters are the same arrays as with ``"xla"``, so any
+checkpoint runs under each.
 """
 
 from __future__ import annotations
@@ -19,6 +22,17 @@ import jax.numpy as jnp
 from jax import lax
 
 Padding = Union[str, Sequence[tuple[int, int]]]
+
+# conv_impl="auto" computes the U-Net's convolutions as GEMMs on a GPU for calls of at most this many
+# rows: at 100-1000 rows they beat XLA's float32 convolutions on an H100, at 2000 they lost (session 43).
+AUTO_MATMUL_MAX_ROWS = 1000
+
+
+def resolve_conv_impl(conv_impl: str, rows: int, backend: str) -> str:
+    """The convolution form of a U-Net call of `rows` rows on `backend`: `conv_impl`, "auto" resolved."""
+    if conv_impl != "auto":
+        return conv_impl
+    return "matmul" if backend == "gpu" and rows <= AUTO_MATMUL_MAX_ROWS else "xla"
 
 
 def _one(v: Optional[Sequence[int]]) -> int:

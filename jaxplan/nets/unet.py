@@ -16,13 +16,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.nets.conv import conv1d_as_matmul
+from jaxplan.nets.conv import conv1d_as_matmul, resolve_conv_impl
 
 Params = Any
 
 # How the U-Net's convolutions are computed (the parameters are the same either way):
 # "xla" is lax.conv_general_dilated (cuDNN on the GPU), "matmul" one GEMM per convolution (nets/conv.py).
 CONV_IMPLS = {"xla": None, "matmul": conv1d_as_matmul}
+# What `conv_impl` accepts: a key of CONV_IMPLS, or "auto" (per call: GEMMs for small calls on a GPU,
+# nets/conv.py's resolve_conv_impl, from the call's static row count and the default backend).
+CONV_IMPL_NAMES = ("auto", *sorted(CONV_IMPLS))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +138,7 @@ class TemporalUnet(nn.Module):
     """Decision Diffuser U-Net: eps_theta(x_k, k, returns) over state windows x [B, H, obs_dim]."""
 
     config: UnetConfig
-    conv_impl: str = "xla"  # a key of CONV_IMPLS
+    conv_impl: str = "xla"  # one of CONV_IMPL_NAMES
 
     @nn.compact
     def __call__(
@@ -158,7 +161,7 @@ class TemporalUnet(nn.Module):
         """
         cfg = self.config
         dim = cfg.dim
-        conv = CONV_IMPLS[self.conv_impl]
+        conv = CONV_IMPLS[resolve_conv_impl(self.conv_impl, x.shape[0], jax.default_backend())]
         t = jnp.broadcast_to(jnp.asarray(t), x.shape[:1])
         emb = sinusoidal_embedding(t, dim)
         emb = nn.Dense(4 * dim, name="time_mlp_0")(emb)
@@ -222,14 +225,15 @@ def make_unet(config: UnetConfig, conv_impl: str = "xla") -> UnetNetwork:
 
     Args:
       config: the U-Net configuration.
-      conv_impl: how convolutions are computed, "xla" (lax.conv_general_dilated) or "matmul" (one
-        GEMM each, nets/conv.py); the parameters are the same arrays either way.
+      conv_impl: how convolutions are computed, "xla" (lax.conv_general_dilated), "matmul" (one
+        GEMM each, nets/conv.py) or "auto" (per call: "matmul" on a GPU for at most
+        AUTO_MATMUL_MAX_ROWS rows, else "xla"); the parameters are the same arrays every way.
     Returns:
       UnetNetwork with `init(rng) -> params` (a flax variables dict) and
       `apply(params, x, t, returns, keep_mask) -> eps` [B, H, obs_dim].
     """
-    if conv_impl not in CONV_IMPLS:
-        raise ValueError(f"make_unet: conv_impl must be one of {sorted(CONV_IMPLS)} (got {conv_impl!r}).")
+    if conv_impl not in CONV_IMPL_NAMES:
+        raise ValueError(f"make_unet: conv_impl must be one of {list(CONV_IMPL_NAMES)} (got {conv_impl!r}).")
     module = TemporalUnet(config, conv_impl)
 
     def init(rng: jax.Array) -> Params:

@@ -40,8 +40,8 @@ SAMPLE_DTYPES = ("float32", "bfloat16")
 
 
 def denoiser(unet_config: Any, unet_params: Any, conv_impl: str = "xla", sample_dtype: str = "float32") -> tuple[Any, Any]:
-    """(apply fn, params) of the U-Net for sampling: convolutions by `conv_impl` ("xla" or "matmul",
-    see `jaxplan.nets.conv`), matmuls and convolutions on `sample_dtype` operands (params cast once
+    """(apply fn, params) of the U-Net for sampling: convolutions by `conv_impl` ("xla", "matmul" or
+    "auto", see `jaxplan.nets.conv`), matmuls and convolutions on `sample_dtype` operands (params cast once
     here; norms and activations stay float32)."""
     if sample_dtype not in SAMPLE_DTYPES:
         raise ValueError(f"sample_dtype must be one of {SAMPLE_DTYPES} (got {sample_dtype!r})")

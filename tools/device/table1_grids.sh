@@ -25,7 +25,7 @@ for (( q = 0; q < PAR; q++ )); do
   ( for (( j = q; j < ${#names[@]}; j += PAR )); do
       name=${names[$j]}; env=${name%%-*}; ds=${name#*-}
       dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack
-      [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack  # committed (hopper-ME)
+      [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack  # committed (all six since session 43)
       grid "$env" "$ds" "$dd" "$A/$name/ensemble_nll.msgpack" $(( DEADLINE - 30 ))
     done ) &
   pids+=($!)

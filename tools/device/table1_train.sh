@@ -1,4 +1,7 @@
 #!/bin/bash
+# Since session 43 those five diffusers are committed (jaxplan/assets/models/*/diffuser_dim32.msgpack, 21,900-
+# 31,600 steps): to train them further, run train_models.sh with DDS="env:.data/packed/<name>.hdf5:<committed
+# path>" (two per call with `slim_tree.sh on` keeping them); for their Table I grids, table1_grids.sh with GRIDS.
 # Issue 6, one device call that stands alone (session 21): the five diffusers Table I still lacks, side by
 # side (tools/device/train_models.sh, TRAIN_DEADLINE s, default 300), then the grids of the datasets in
 # GRIDS (default the four whose NLL ensembles fit the tree beside the packed datasets: hopper-medium,
