@@ -359,6 +359,37 @@ def test_ensemble_quality_script_reports_the_error_it_measures(ens_run, dataset,
         ensemble_quality.main(["--dataset", str(bad), "--ensemble", ens_run[0], "--out", str(out)])
 
 
+def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, dataset, tmp_path):
+    """experiments/plan_quality.py on tiny models: plans start at s_t, and its action error is predict's on plan[1]."""
+    import json
+
+    from jaxplan.data import load_d4rl
+    from jaxplan.nets import predict
+    from jaxplan.planners.build import load_models
+    import ensemble_quality
+    import plan_quality
+    path = tmp_path / "toy.hdf5"
+    save_d4rl(dataset, path)
+    out = tmp_path / "pq"
+    argv = ["--env", "hopper", "--dataset", str(path), "--diffuser", dd_run[0], "--ensemble", ens_run[0],
+            "--transitions", "6", "--out", str(out)]
+    assert plan_quality.main(argv) == 0
+    row = json.loads((out / "plan_quality.json").read_text())["rows"][0]
+    assert row["first_state_max_abs_diff"] < 1e-4  # the plan is conditioned on s_t
+    s, s_next, a = ensemble_quality.sample_pairs(load_d4rl(path), 6, 0)
+    std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)
+    assert row["data_step_std"] == pytest.approx(float((np.abs(s_next - s) / std).mean()), rel=1e-5)
+    assert len(row["next_state_error_std_per_dim"]) == OBS and row["next_state_error_std"] > 0
+    models = load_models(dd_run[0], ens_run[0])
+    en, ecfg = models.params.ensemble_normalizer, models.ensemble_config.ensemble_config
+    a_data, _ = predict(ecfg, models.params.ensemble, en.normalize(s), en.normalize(s_next))
+    assert row["action_error_ensemble_on_data"] == pytest.approx(float(np.abs(np.asarray(a_data) - a).mean()), rel=1e-5)
+    assert 0 < row["u_plan_quantiles"]["0.1"] <= row["u_plan_quantiles"]["0.99"]
+    assert (out / "plan_quality.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="walker2d"):
+        plan_quality.main(argv[:1] + ["walker2d"] + argv[2:])
+
+
 def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
     """experiments/evaluate_grid.py on tiny models and MJX hopper: Table I's four rows from one batch, read back by make_table1."""
     import json

@@ -1,0 +1,141 @@
+"""How good are a trained diffuser's plans, one step ahead, before any episode is run?
+
+  python experiments/plan_quality.py --env hopper \\
+      --diffuser jaxplan/assets/models/hopper-medium/diffuser_dim32.msgpack \\
+      --ensemble jaxplan/assets/models/hopper-medium/ensemble_nll.msgpack \\
+      --dataset .data/hopper-medium.hdf5 --out out/plan_quality
+
+From dataset states s_t (never an episode's last), the diffuser plans H states conditioned on
+`--target-return`, as the planner does; the ensemble turns (s_t, plan[1]) into the action the
+planner would take. Reported against the dataset's own step (s_t, s_{t+1}, a_t): the planned
+next state's error in units of the dataset's per-dimension std, beside the size of the data's own
+step (the error of planning "stay where you are"); the action error of the plan's action and of
+the ensemble on the true next state (the ensemble's own share); and the ensemble's uncertainty u
+on plan steps against data steps (what Ensemble Action compares with delta). A return-conditioned
+plan need not follow the data, so these are diagnostics, not scores: a diffuser whose planned
+next state misses by more than the data moves in a step, and whose actions miss by several times
+the ensemble's own error, has not learnt the dynamics yet. Writes plan_quality.json and .png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxplan.envs as envs
+from jaxplan.cli import positive_int
+from jaxplan.data import load_d4rl
+from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule
+from jaxplan.nets import predict
+from jaxplan.planners.build import LoadedModels, denoiser, load_models
+from jaxplan.provenance import run_meta
+
+from ensemble_quality import QUANTILES, sample_pairs
+
+
+def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarray, target_return: float,
+            seed: int) -> dict:
+    """Plan one window from each s, and compare its first step and action with the data's."""
+    dcfg, ecfg = models.diffuser_config, models.ensemble_config.ensemble_config
+    if dcfg.obs_dim != s.shape[-1] or ecfg.action_dim != a.shape[-1]:
+        raise SystemExit(f"the models are for obs {dcfg.obs_dim} / action {ecfg.action_dim}, "
+                         f"the dataset has {s.shape[-1]} / {a.shape[-1]}")
+    p = models.params
+    dn, en = p.diffuser_normalizer, p.ensemble_normalizer
+    scfg = SamplerConfig(horizon=dcfg.horizon, obs_dim=dcfg.obs_dim, steps=dcfg.diffusion_steps)
+    apply, unet = denoiser(dcfg.unet_config, p.unet)
+    sample = make_sampler(apply, make_schedule(scfg.steps), scfg)
+
+    @jax.jit
+    def plan_and_act(unet, ensemble, keys, s, s_next):
+        plan = dn.unnormalize(sample(unet, keys, dn.normalize(s), target_return))
+        a_plan, u_plan = predict(ecfg, ensemble, en.normalize(s), en.normalize(plan[:, 1]))
+        a_data, u_data = predict(ecfg, ensemble, en.normalize(s), en.normalize(s_next))
+        return plan, a_plan, u_plan, a_data, u_data
+
+    keys = jax.random.split(jax.random.key(seed), s.shape[0])
+    plan, a_plan, u_plan, a_data, u_data = (np.asarray(v) for v in plan_and_act(
+        unet, p.ensemble, keys, jnp.asarray(s), jnp.asarray(s_next)))
+    std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)
+    next_err = np.abs(plan[:, 1] - s_next) / std  # [N, D]
+    data_step = np.abs(s_next - s) / std
+    return {
+        "first_state_max_abs_diff": float(np.abs(plan[:, 0] - s).max()),  # the plan starts at s_t
+        "next_state_error_std": float(next_err.mean()),
+        "data_step_std": float(data_step.mean()),
+        "next_state_error_over_data_step": float(next_err.mean() / max(data_step.mean(), 1e-12)),
+        "next_state_error_std_per_dim": next_err.mean(axis=0).tolist(),
+        "data_step_std_per_dim": data_step.mean(axis=0).tolist(),
+        "plan_step_std": float((np.abs(np.diff(plan, axis=1)) / std).mean()),
+        "action_error_plan": float(np.abs(a_plan - a).mean()),
+        "action_error_ensemble_on_data": float(np.abs(a_data - a).mean()),
+        "u_plan_quantiles": {str(q): float(np.quantile(u_plan, q)) for q in QUANTILES},
+        "u_data_quantiles": {str(q): float(np.quantile(u_data, q)) for q in QUANTILES},
+    }
+
+
+def plot(row: dict, title: str, path: str) -> None:
+    """Per-dimension planned next-state error beside the data's own step, in dataset stds."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    err, step = np.array(row["next_state_error_std_per_dim"]), np.array(row["data_step_std_per_dim"])
+    x = np.arange(err.size)
+    fig, ax = plt.subplots(figsize=(max(5, 0.5 * err.size + 2), 3.6))
+    ax.bar(x - 0.2, err, 0.4, label="|plan[1] - s_{t+1}|")
+    ax.bar(x + 0.2, step, 0.4, label="|s_{t+1} - s_t| (the data's step)")
+    ax.set_xticks(x)
+    ax.set_xlabel("observation dimension")
+    ax.set_ylabel("mean, in dataset stds")
+    ax.set_title(f"{title}: action error {row['action_error_plan']:.3f} from plans, "
+                 f"{row['action_error_ensemble_on_data']:.3f} on data", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    """Measures one diffuser (with its ensemble) on a sample of --dataset's transitions."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", required=True, help="D4RL-format .hdf5 file")
+    p.add_argument("--env", default=None, choices=envs.names(), help="check the models and dataset against this env")
+    p.add_argument("--diffuser", required=True, help="exported diffuser (or training workdir)")
+    p.add_argument("--ensemble", required=True, help="exported ensemble (or training workdir)")
+    p.add_argument("--transitions", type=positive_int, default=128, help="states planned from (one plan each)")
+    p.add_argument("--target-return", type=float, default=0.9, help="the planner's return condition")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/plan_quality")
+    args = p.parse_args(argv)
+    models = load_models(args.diffuser, args.ensemble, env=args.env)
+    env = envs.make(args.env) if args.env else None
+    dataset = load_d4rl(args.dataset, obs_dim=env and env.observation_size, action_dim=env and env.action_size)
+    s, s_next, a = sample_pairs(dataset, args.transitions, args.seed)
+    row = measure(models, s, s_next, a, args.target_return, args.seed)
+    row.update(diffuser=args.diffuser, ensemble=args.ensemble)
+    os.makedirs(args.out, exist_ok=True)
+    plot(row, os.path.basename(os.path.dirname(os.path.abspath(args.diffuser))) or args.diffuser,
+         os.path.join(args.out, "plan_quality.png"))
+    meta = run_meta(seed=args.seed, dataset=args.dataset, transitions=int(s.shape[0]), target_return=args.target_return)
+    with open(os.path.join(args.out, "plan_quality.json"), "w") as f:
+        json.dump({"meta": meta, "rows": [row]}, f, indent=1)
+    print(f"{s.shape[0]} plans from states of {args.dataset}, target return {args.target_return}")
+    print("| diffuser | next-state error (stds) | data step (stds) | ratio | action error, plan | action error, ensemble on data "
+          "| u median, plan | u median, data |")
+    print("|---|---|---|---|---|---|---|---|")
+    print(f"| {args.diffuser} | {row['next_state_error_std']:.3f} | {row['data_step_std']:.3f} | "
+          f"{row['next_state_error_over_data_step']:.2f} | {row['action_error_plan']:.3f} | "
+          f"{row['action_error_ensemble_on_data']:.3f} | {row['u_plan_quantiles']['0.5']:.3g} | "
+          f"{row['u_data_quantiles']['0.5']:.3g} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
