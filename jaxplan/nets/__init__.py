@@ -41,6 +41,7 @@ __all__ = [
     "make_unet",
     "member_losses",
     "predict",
+    "resolve_conv_impl",
     "unet_forward_flops",
     "unet_param_count",
 ]

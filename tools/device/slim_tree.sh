@@ -1,14 +1,15 @@
 #!/bin/bash
 # The device copies the working tree (tracked files included) plus what `carry` names, 64 MiB at most.
-# The committed checkpoints (jaxplan/assets/models, ~54 MB) and the wheels (.whl, ~19 MB) together
-# pass that (session 13's first call was refused), and no device script reads those checkpoints.
-# `slim_tree.sh on` takes them out of the working tree (git sparse-checkout; git still tracks them,
+# The committed checkpoints (jaxplan/assets/models: ~54 MB, ~130 MB with session 43's five diffusers) and
+# the wheels (.whl, ~14 MB) together pass that (session 13's first call was refused).
+# `slim_tree.sh on` takes them out of the working tree but keeps every manifest.json (prepare.sh reads them;
+# without them session 43's first dataset runs failed) (git sparse-checkout; git still tracks them,
 # nothing is deleted from history); `slim_tree.sh off` puts them back. Run `off` before the tests.
 # Usage: bash tools/device/slim_tree.sh on [PATH ...]|off|size   (PATHs under the models folder to keep)
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 case "${1:-}" in
-  on) shift; git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' "${@/#//}" ;;
+  on) shift; git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' '/jaxplan/assets/models/*/manifest.json' "${@/#//}" ;;
   off) git sparse-checkout disable ;;
   size) ;;
   *) echo "usage: $0 on [PATH ...]|off|size" >&2; exit 2 ;;
