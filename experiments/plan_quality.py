@@ -31,9 +31,8 @@ import numpy as np
 import jaxplan.envs as envs
 from jaxplan.cli import positive_int
 from jaxplan.data import load_d4rl
-from jaxplan.diffusion import SamplerConfig, make_sampler, make_schedule
 from jaxplan.nets import predict
-from jaxplan.planners.build import LoadedModels, denoiser, load_models
+from jaxplan.planners.build import LoadedModels, load_models, sampler_from_models
 from jaxplan.provenance import run_meta
 
 from ensemble_quality import QUANTILES, sample_pairs
@@ -48,9 +47,7 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
                          f"the dataset has {s.shape[-1]} / {a.shape[-1]}")
     p = models.params
     dn, en = p.diffuser_normalizer, p.ensemble_normalizer
-    scfg = SamplerConfig(horizon=dcfg.horizon, obs_dim=dcfg.obs_dim, steps=dcfg.diffusion_steps)
-    apply, unet = denoiser(dcfg.unet_config, p.unet)
-    sample = make_sampler(apply, make_schedule(scfg.steps), scfg)
+    sample, unet, _ = sampler_from_models(models)
 
     @jax.jit
     def plan_and_act(unet, ensemble, keys, s, s_next):

@@ -53,6 +53,20 @@ def denoiser(unet_config: Any, unet_params: Any, conv_impl: str = "xla", sample_
     return mixed_precision(apply, sample_dtype), cast_floating(unet_params, jnp.dtype(sample_dtype))
 
 
+def sampler_from_models(
+    models: LoadedModels,
+    sampler: SamplerConfig | None = None,
+    conv_impl: str = "xla",
+    sample_dtype: str = "float32",
+) -> tuple[Any, Any, SamplerConfig]:
+    """The diffuser's plan sampler `sample(unet_params, keys, obs_normalized, target_return)`, the U-Net
+    params it takes (cast for `sample_dtype`) and its config (by default the checkpoint's H and K)."""
+    dcfg = models.diffuser_config
+    scfg = sampler or SamplerConfig(horizon=dcfg.horizon, obs_dim=dcfg.obs_dim, steps=dcfg.diffusion_steps)
+    denoise, unet_params = denoiser(dcfg.unet_config, models.params.unet, conv_impl, sample_dtype)
+    return make_sampler(denoise, make_schedule(scfg.steps), scfg), unet_params, scfg
+
+
 def planner_from_models(
     models: LoadedModels,
     method: str,
@@ -71,9 +85,7 @@ def planner_from_models(
     rollout for any threshold. `conv_impl` and `sample_dtype` choose how the denoiser computes
     (see `denoiser`); the checkpoint is the same under every choice."""
     dcfg = models.diffuser_config
-    scfg = sampler or SamplerConfig(horizon=dcfg.horizon, obs_dim=dcfg.obs_dim, steps=dcfg.diffusion_steps)
-    denoise, unet_params = denoiser(dcfg.unet_config, models.params.unet, conv_impl, sample_dtype)
-    sample = make_sampler(denoise, make_schedule(scfg.steps), scfg)
+    sample, unet_params, scfg = sampler_from_models(models, sampler, conv_impl, sample_dtype)
     pcfg = PlannerConfig(method=method, horizon=dcfg.horizon, target_return=target_return, nfe_per_plan=nfe_per_plan(scfg))
     if chunk_fractions is not None:
         pcfg = pcfg.replace(chunk_fractions=tuple(chunk_fractions))
