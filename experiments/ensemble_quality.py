@@ -25,7 +25,7 @@ import numpy as np
 import jaxplan.envs as envs
 from jaxplan.cli import positive_int
 from jaxplan.data import load_d4rl
-from jaxplan.data.windows import raw_transitions
+from jaxplan.data.windows import raw_transitions, transition_rows
 from jaxplan.nets import predict
 from jaxplan.provenance import run_meta
 from jaxplan.training import load_ensemble
@@ -33,12 +33,19 @@ from jaxplan.training import load_ensemble
 QUANTILES = (0.1, 0.5, 0.9, 0.99)
 
 
+def sample_rows(dataset, n: int, seed: int) -> np.ndarray:
+    """Dataset rows t of n transitions (s_t, s_{t+1}, a_t) drawn without replacement, never an episode's last
+    step unless the dataset stores next_observations (``jaxplan.data.windows.transition_rows``)."""
+    rows = transition_rows(dataset)
+    if rows.size == 0:
+        raise SystemExit("the dataset has no transitions")
+    return rows[np.random.default_rng(seed).choice(rows.size, size=min(n, rows.size), replace=False)]
+
+
 def sample_pairs(dataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """n transitions (s, s_next, a) drawn without replacement, never across an episode boundary."""
     s, s_next, a = raw_transitions(dataset)
-    if s.shape[0] == 0:
-        raise SystemExit("the dataset has no transitions")
-    pick = np.random.default_rng(seed).choice(s.shape[0], size=min(n, s.shape[0]), replace=False)
+    pick = np.searchsorted(transition_rows(dataset), sample_rows(dataset, n, seed))
     return s[pick], s_next[pick], a[pick]
 
 

@@ -35,12 +35,28 @@ from jaxplan.nets import predict
 from jaxplan.planners.build import LoadedModels, load_models, sampler_from_models
 from jaxplan.provenance import run_meta
 
-from ensemble_quality import QUANTILES, sample_pairs
+from ensemble_quality import QUANTILES, sample_pairs, sample_rows
+
+
+def simulate_next(env, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The observation [N, D] each MuJoCo state (qpos, qvel) starts at, and the ones [K, N, D] the env steps
+    to from it under each of K [N, A] action arrays (one jitted call)."""
+    def run(q, v, acts):
+        s0 = env.reset_to(q, v)
+        return s0.obs, jax.vmap(lambda a: env.step(s0, a).obs)(acts)
+    obs0, nxt = jax.jit(jax.vmap(run, in_axes=(0, 0, 1), out_axes=(0, 1)))(
+        jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), jnp.asarray(actions, jnp.float32))
+    return np.asarray(obs0), np.asarray(nxt)
 
 
 def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarray, target_return: float,
-            seed: int) -> dict:
-    """Plan one window from each s, and compare its first step and action with the data's."""
+            seed: int, env=None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None) -> dict:
+    """Plan one window from each s, and compare its first step and action with the data's.
+
+    With ``env`` and the states' ``qpos``/``qvel`` (the dataset's infos) it also steps the simulator from
+    each s with the plan's action: how far plan[1] is from where that action really leads (is the plan
+    dynamically feasible?), and, as a check of the replay, how far the data's own action lands from s_{t+1}.
+    """
     dcfg, ecfg = models.diffuser_config, models.ensemble_config.ensemble_config
     if dcfg.obs_dim != s.shape[-1] or ecfg.action_dim != a.shape[-1]:
         raise SystemExit(f"the models are for obs {dcfg.obs_dim} / action {ecfg.action_dim}, "
@@ -62,7 +78,18 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
     std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)
     next_err = np.abs(plan[:, 1] - s_next) / std  # [N, D]
     data_step = np.abs(s_next - s) / std
+    row = {}
+    if env is not None and qpos is not None and qvel is not None:
+        obs0, (sim_plan, sim_data) = simulate_next(env, qpos, qvel, np.stack([a_plan, a]))
+        row.update({
+            "replay_start_max_abs_diff": float(np.abs(obs0 - s).max()),  # reset_to(qpos, qvel) gives back s_t
+            "replay_data_action_error_std": float((np.abs(sim_data - s_next) / std).mean()),
+            "feasibility_error_std": float((np.abs(plan[:, 1] - sim_plan) / std).mean()),
+            "feasibility_error_std_per_dim": (np.abs(plan[:, 1] - sim_plan) / std).mean(axis=0).tolist(),
+            "plan_action_outcome_error_std": float((np.abs(sim_plan - s_next) / std).mean()),
+        })
     return {
+        **row,
         "first_state_max_abs_diff": float(np.abs(plan[:, 0] - s).max()),  # the plan starts at s_t
         "next_state_error_std": float(next_err.mean()),
         "data_step_std": float(data_step.mean()),
@@ -70,6 +97,8 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
         "next_state_error_std_per_dim": next_err.mean(axis=0).tolist(),
         "data_step_std_per_dim": data_step.mean(axis=0).tolist(),
         "plan_step_std": float((np.abs(np.diff(plan, axis=1)) / std).mean()),
+        # |plan[h+1] - plan[h]| by h: a plan that does not join its inpainted start jumps at h = 0
+        "plan_step_std_per_position": (np.abs(np.diff(plan, axis=1)) / std).mean(axis=(0, 2)).tolist(),
         "action_error_plan": float(np.abs(a_plan - a).mean()),
         "action_error_ensemble_on_data": float(np.abs(a_data - a).mean()),
         "u_plan_quantiles": {str(q): float(np.quantile(u_plan, q)) for q in QUANTILES},
@@ -78,22 +107,33 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
 
 
 def plot(row: dict, title: str, path: str) -> None:
-    """Per-dimension planned next-state error beside the data's own step, in dataset stds."""
+    """Left: per-dimension planned next-state error beside the data's own step, in dataset stds. Right: the
+    plan's step size by horizon position against the data's (a jump at position 0: the plan does not join s_t)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     err, step = np.array(row["next_state_error_std_per_dim"]), np.array(row["data_step_std_per_dim"])
     x = np.arange(err.size)
-    fig, ax = plt.subplots(figsize=(max(5, 0.5 * err.size + 2), 3.6))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(max(5, 0.5 * err.size + 2) + 4, 3.6),
+                                  gridspec_kw={"width_ratios": [max(5, 0.5 * err.size + 2), 4]})
     ax.bar(x - 0.2, err, 0.4, label="|plan[1] - s_{t+1}|")
     ax.bar(x + 0.2, step, 0.4, label="|s_{t+1} - s_t| (the data's step)")
+    if "feasibility_error_std_per_dim" in row:
+        ax.plot(x, row["feasibility_error_std_per_dim"], "k.", label="|plan[1] - env step under the plan's action|")
     ax.set_xticks(x)
     ax.set_xlabel("observation dimension")
     ax.set_ylabel("mean, in dataset stds")
     ax.set_title(f"{title}: action error {row['action_error_plan']:.3f} from plans, "
                  f"{row['action_error_ensemble_on_data']:.3f} on data", fontsize=9)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
+    by_h = np.array(row["plan_step_std_per_position"])
+    ax2.plot(np.arange(by_h.size), by_h, label="|plan[h+1] - plan[h]|")
+    ax2.axhline(row["data_step_std"], color="C1", ls="--", label="the data's step")
+    ax2.set_xlabel("horizon position h")
+    ax2.set_ylabel("mean, in dataset stds")
+    ax2.set_title("plan step size", fontsize=9)
+    ax2.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -115,7 +155,13 @@ def main(argv=None) -> int:
     env = envs.make(args.env) if args.env else None
     dataset = load_d4rl(args.dataset, obs_dim=env and env.observation_size, action_dim=env and env.action_size)
     s, s_next, a = sample_pairs(dataset, args.transitions, args.seed)
-    row = measure(models, s, s_next, a, args.target_return, args.seed)
+    rows = sample_rows(dataset, args.transitions, args.seed)
+    qpos, qvel = dataset.infos.get("qpos"), dataset.infos.get("qvel")
+    replay = env is not None and qpos is not None and qvel is not None
+    if not replay:
+        print("no feasibility check: it needs --env and the dataset's infos/qpos and infos/qvel")
+    row = measure(models, s, s_next, a, args.target_return, args.seed, env,
+                  qpos[rows] if replay else None, qvel[rows] if replay else None)
     row.update(diffuser=args.diffuser, ensemble=args.ensemble)
     os.makedirs(args.out, exist_ok=True)
     plot(row, os.path.basename(os.path.dirname(os.path.abspath(args.diffuser))) or args.diffuser,
@@ -131,6 +177,13 @@ def main(argv=None) -> int:
           f"{row['next_state_error_over_data_step']:.2f} | {row['action_error_plan']:.3f} | "
           f"{row['action_error_ensemble_on_data']:.3f} | {row['u_plan_quantiles']['0.5']:.3g} | "
           f"{row['u_data_quantiles']['0.5']:.3g} |")
+    by_h = row["plan_step_std_per_position"]
+    print(f"plan steps (stds): s_t -> plan[1] {by_h[0]:.3f}, later steps {np.mean(by_h[1:]):.3f} on average")
+    if replay:
+        print(f"feasibility (the plan's action stepped in {args.env} from each state): |plan[1] - env step| "
+              f"{row['feasibility_error_std']:.3f} stds; the plan's action lands {row['plan_action_outcome_error_std']:.3f} "
+              f"from s_(t+1); the data's action {row['replay_data_action_error_std']:.4f} (the replay's own error; "
+              f"start max |diff| {row['replay_start_max_abs_diff']:.2g})")
     return 0
 
 

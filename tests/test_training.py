@@ -369,13 +369,22 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     import ensemble_quality
     import plan_quality
     path = tmp_path / "toy.hdf5"
-    save_d4rl(dataset, path)
+    # MuJoCo states whose hopper observations are the toy ones (obs = qpos[1:], qvel), for the replay check
+    qpos = np.concatenate([np.zeros((len(dataset), 1)), dataset.observations[:, :5]], axis=1)
+    save_d4rl(dataclasses.replace(dataset, infos={"qpos": qpos, "qvel": dataset.observations[:, 5:]}), path)
     out = tmp_path / "pq"
     argv = ["--env", "hopper", "--dataset", str(path), "--diffuser", dd_run[0], "--ensemble", ens_run[0],
             "--transitions", "6", "--out", str(out)]
     assert plan_quality.main(argv) == 0
     row = json.loads((out / "plan_quality.json").read_text())["rows"][0]
     assert row["first_state_max_abs_diff"] < 1e-4  # the plan is conditioned on s_t
+    # the replay starts from the sampled rows' own states (a row mix-up would start elsewhere)
+    assert row["replay_start_max_abs_diff"] < 1e-5
+    assert row["feasibility_error_std"] == pytest.approx(float(np.mean(row["feasibility_error_std_per_dim"])), rel=1e-5)
+    assert row["feasibility_error_std"] > 0 and row["plan_action_outcome_error_std"] > 0
+    assert row["replay_data_action_error_std"] > 0.01  # the toy data's steps are not MuJoCo's
+    assert len(row["plan_step_std_per_position"]) == 7  # H 8
+    assert row["plan_step_std"] == pytest.approx(float(np.mean(row["plan_step_std_per_position"])), rel=1e-5)
     s, s_next, a = ensemble_quality.sample_pairs(load_d4rl(path), 6, 0)
     std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)
     assert row["data_step_std"] == pytest.approx(float((np.abs(s_next - s) / std).mean()), rel=1e-5)

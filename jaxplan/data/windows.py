@@ -204,13 +204,21 @@ def sample_windows(window_data: WindowData, rng: jax.Array, batch_size: int) -> 
     return gather_windows(window_data, index)
 
 
+def transition_rows(dataset: Dataset) -> np.ndarray:
+    """The rows t that ``raw_transitions`` returns, in its order: every row with ``next_observations``,
+    else every row but each episode's last."""
+    if dataset.next_observations is not None:
+        return np.arange(len(dataset))
+    keep = np.ones(len(dataset), bool)
+    keep[dataset.episode_ends - 1] = False
+    return np.flatnonzero(keep)
+
+
 def raw_transitions(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(s_t, s_{t+1}, a_t) as host arrays, never across an episode boundary (see ``transition_arrays``)."""
     if dataset.next_observations is not None:
         return dataset.observations, dataset.next_observations, dataset.actions
-    keep = np.ones(len(dataset), bool)
-    keep[dataset.episode_ends - 1] = False
-    idx = np.flatnonzero(keep)
+    idx = transition_rows(dataset)
     return dataset.observations[idx], dataset.observations[idx + 1], dataset.actions[idx]
 
 
