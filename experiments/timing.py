@@ -301,7 +301,8 @@ def main(argv=None) -> int:
                "host_cpu": cpu_name(), "timed_as": timed_as,
                "saved_nfe": float(saved_nfe(ps)[0]), "episode_length": r.length, "episode_return": r.returns,
                "normalized_return": float(envs.normalized_score(args.env, r.returns)),
-               "median_step_seconds": float(np.median(r.step_seconds))}
+               "median_step_seconds": float(np.median(r.step_seconds)),
+               "median_act_seconds": float(np.median(r.act_seconds))}
         out["episode"].append(row)
         cum = np.cumsum(r.step_seconds)
         curves[f"{name} (host env)"] = [(0, 0.0)] + [(i, float(cum[i - 1])) for i in range(args.chunk, r.length + 1, args.chunk)]
@@ -333,8 +334,11 @@ def markdown(out: dict, meta: dict) -> str:
         lines += [f"| {r['method']} | {r['seconds']:.3f} | {r['compile_seconds']:.1f} | {r.get('saved_nfe', float('nan')):.3f} |" for r in out["table2"]]
         lines.append("")
     if out["episode"]:
-        lines += ["| episode, B = 1 | steps | seconds | timed as | replans | saved NFE | compile s |", "|---|---|---|---|---|---|---|"]
-        lines += [f"| {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['timed_as']} | {r['replans']} | {r['saved_nfe']:.3f} | {r['compile_seconds']:.1f} |" for r in out["episode"]]
+        lines += ["| episode, B = 1 | steps | seconds | timed as | replans | saved NFE | compile s | median step ms (policy call) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['method']} | {r['steps']} | {r['seconds']:.2f} | {r['timed_as']} | {r['replans']} | {r['saved_nfe']:.3f} | {r['compile_seconds']:.1f} | "
+                  + (f"{r['median_step_seconds'] * 1e3:.3f} ({r['median_act_seconds'] * 1e3:.3f})" if "median_act_seconds" in r else "-") + " |"
+                  for r in out["episode"]]
         later = [r for r in out["episode"] if len(r.get("run_seconds", ())) > 1]
         if later:
             lines += ["", "| episode, B = 1 | seconds of the later timed runs of the one call (the first is above) |", "|---|---|"]

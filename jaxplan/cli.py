@@ -55,9 +55,10 @@ def add_denoiser_flags(ap: argparse.ArgumentParser) -> None:
     from jaxplan.nets import CONV_IMPL_NAMES
     from jaxplan.planners.build import SAMPLE_DTYPES
 
-    ap.add_argument("--conv-impl", default="xla", choices=CONV_IMPL_NAMES,
-                    help="U-Net convolutions: XLA's (default), one GEMM each (jaxplan.nets.conv), or auto "
-                         "(GEMMs for calls of at most 1000 rows on a GPU, faster there in session 43)")
+    ap.add_argument("--conv-impl", default="auto", choices=CONV_IMPL_NAMES,
+                    help="U-Net convolutions: auto (default: one GEMM each for calls of at most 1000 rows on a GPU, "
+                         "XLA's otherwise and always on the CPU; EA at B = 1000 3x faster on the H100 in session 44), "
+                         "XLA's (cuDNN on a GPU), or one GEMM each (jaxplan.nets.conv)")
     ap.add_argument("--sample-dtype", default="float32", choices=SAMPLE_DTYPES,
                     help="operand dtype of the U-Net's convolutions and matmuls while sampling")
 

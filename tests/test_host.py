@@ -23,7 +23,8 @@ def test_host_episode_matches_the_mjx_episode_from_its_initial_state(env_fns):
     pol = envs.per_episode_policy(_pd)
     gain = jnp.float32(1.0)
     r = run_host_episode(_gym(), pol, gain, steps=80, seed=3)
-    assert 0 < r.length <= 80 and r.step_seconds.shape == (r.length,)
+    assert 0 < r.length <= 80 and r.step_seconds.shape == r.act_seconds.shape == (r.length,)
+    assert np.all(r.act_seconds <= r.step_seconds)  # the policy call's share of each step
     assert r.seconds > 0 and r.compile_seconds > 0
     assert r.terminated != r.truncated
 

@@ -63,7 +63,8 @@ def test_split_episode_is_the_one_device_episode(hopper_parts):
     np.testing.assert_allclose(split.returns, ref.returns, rtol=1e-4)
     np.testing.assert_allclose(split.policy_state.plan, ref.policy_state.plan, atol=1e-4)
     np.testing.assert_allclose(split.policy_state.last_u, ref.policy_state.last_u, rtol=1e-4)
-    assert split.step_seconds.shape == (STEPS,) and split.compile_seconds > 0
+    assert split.step_seconds.shape == split.act_seconds.shape == (STEPS,) and split.compile_seconds > 0
+    assert np.all(split.act_seconds <= split.step_seconds)
 
 
 def test_split_planner_checks_its_inputs(hopper_parts):

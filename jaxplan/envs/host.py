@@ -12,7 +12,7 @@ episode's own decision, so a step without a plan runs no denoiser here either.
 from __future__ import annotations
 
 import time
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +34,7 @@ class HostEpisode(NamedTuple):
     compile_seconds: float  # the first, compiling calls of init and step (another observation)
     step_seconds: np.ndarray  # [length] wall-clock of each step: policy call + env step
     policy_state: Any  # the policy's final state (a batch of one); None from drive_episode
+    act_seconds: Optional[np.ndarray] = None  # [length] the policy call's share of each step (action back on the host)
 
 
 def make_gym_env(name: str, terminate_when_unhealthy: bool = True):
@@ -72,11 +73,12 @@ def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, see
 
     obs, _ = gym_env.reset(seed=seed)
     act = start(obs_of(obs))
-    times, ret, terminated, n = [], 0.0, False, 0
+    times, act_times, ret, terminated, n = [], [], 0.0, False, 0
     t_start = time.perf_counter()
     for t in range(steps):
         t_step = time.perf_counter()
         action = np.asarray(act(obs_of(obs), t)[0], np.float64)  # waits for the device
+        act_times.append(time.perf_counter() - t_step)
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"the policy returned a non-finite action at step {t}: {action}")
         obs, reward, terminated, _, _ = gym_env.step(action)
@@ -86,7 +88,8 @@ def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, see
         if terminated:
             break
     seconds = time.perf_counter() - t_start
-    return HostEpisode(ret, n, bool(terminated), not terminated and n == steps, seconds, compile_s, np.asarray(times), None)
+    return HostEpisode(ret, n, bool(terminated), not terminated and n == steps, seconds, compile_s, np.asarray(times), None,
+                       np.asarray(act_times))
 
 
 def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int = 0) -> HostEpisode:

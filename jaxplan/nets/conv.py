@@ -10,7 +10,9 @@ float32 forward) it was 4.1x faster than XLA's convolutions at 100 rows (3.26 ag
 it is no faster (docs/benchmarks.md, "Session 23" and "Session 43"). ``make_unet(config,
 conv_impl="matmul")`` uses it for every convolution of the U-Net, ``conv_impl="auto"`` where
 `resolve_conv_impl` says it pays; the parameters are the same arrays as with ``"xla"``, so any
-checkpoint runs under each.
+checkpoint runs under each. ``"auto"`` is the planners' default since session 44: on the H100 it
+made EA at B = 1000 episodes 2.9x faster (0.753 against 2.181 s per env step) and a B = 1 plan 45.5
+ms against 88.6. Training keeps ``make_unet``'s default ``"xla"`` (GEMMs are untimed there).
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ SAMPLE_DTYPES = ("float32", "bfloat16")
 """Dtypes the denoiser's convolutions and matmuls may run in while sampling."""
 
 
-def denoiser(unet_config: Any, unet_params: Any, conv_impl: str = "xla", sample_dtype: str = "float32") -> tuple[Any, Any]:
+def denoiser(unet_config: Any, unet_params: Any, conv_impl: str = "auto", sample_dtype: str = "float32") -> tuple[Any, Any]:
     """(apply fn, params) of the U-Net for sampling: convolutions by `conv_impl` ("xla", "matmul" or
     "auto", see `jaxplan.nets.conv`), matmuls and convolutions on `sample_dtype` operands (params cast once
     here; norms and activations stay float32)."""
@@ -56,7 +56,7 @@ def denoiser(unet_config: Any, unet_params: Any, conv_impl: str = "xla", sample_
 def sampler_from_models(
     models: LoadedModels,
     sampler: SamplerConfig | None = None,
-    conv_impl: str = "xla",
+    conv_impl: str = "auto",
     sample_dtype: str = "float32",
 ) -> tuple[Any, Any, SamplerConfig]:
     """The diffuser's plan sampler `sample(unet_params, keys, obs_normalized, target_return)`, the U-Net
@@ -75,7 +75,7 @@ def planner_from_models(
     sampler: SamplerConfig | None = None,
     chunk_fractions: tuple[float, ...] | None = None,
     target_return: float = 0.9,
-    conv_impl: str = "xla",
+    conv_impl: str = "auto",
     sample_dtype: str = "float32",
 ) -> tuple[Policy, PlannerParams]:
     """The batch policy for `method` ("dd", "static", "ensemble_action") and its params.

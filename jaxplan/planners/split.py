@@ -79,20 +79,24 @@ def run_split_episode(
     st = {}  # the episode's plan, index in it, replans and last uncertainty
 
     def start(obs: np.ndarray):
-        st.update(plan=jnp.zeros((1, h, obs.shape[1]), jnp.float32), index=h, replans=0, last_u=0.0)
+        st.update(plan=on_cpu(np.zeros((1, h, obs.shape[1]), np.float32)), index=h, replans=0, last_u=0.0)
 
-        def act(obs: np.ndarray, t: int):
-            # Host arrays (obs, index) follow the committed weights onto their device.
-            index = np.full((1,), st["index"], np.int32)
+        def decide(obs: np.ndarray, index: int) -> tuple[np.ndarray, float]:
+            # Host arrays (obs, index) follow the committed weights onto their device; one device_get
+            # brings back both outputs as NumPy (no jax indexing or conversion op per step).
+            action, u = jax.device_get(planner.decide(ens, enorm, obs, st["plan"], np.full((1,), index, np.int32)))
+            return action, float(u[0])
+
+        def act(obs: np.ndarray, t: int) -> np.ndarray:
             need = st["index"] >= h
             if not need:
-                action, u = planner.decide(ens, enorm, obs, st["plan"], index)
-                need = not (float(np.asarray(u)[0]) < delta)  # NaN u also replans
+                action, u = decide(obs, st["index"])
+                need = not (u < delta)  # NaN u also replans
             if need:
                 st["plan"] = on_cpu(planner.replan(unet, dnorm, key_steps, np.int32(t), obs))
                 st["index"], st["replans"] = 1, st["replans"] + 1
-                action, u = planner.decide(ens, enorm, obs, st["plan"], np.ones((1,), np.int32))
-            st["index"], st["last_u"] = st["index"] + 1, float(np.asarray(u)[0])
+                action, u = decide(obs, 1)
+            st["index"], st["last_u"] = st["index"] + 1, u
             return action
 
         return act
