@@ -10,6 +10,8 @@
 #   4. batched at B = 50 with auto (session 13 with XLA's: 0.301 against 0.227).
 # Carry .whl and .data/random_obs_hopper.npy (python experiments/timing.py --save-random-obs ...);
 # `bash tools/device/slim_tree.sh on` first (random weights: no checkpoint needed).
+# Session 44 (H100): stage 1 took 227 s alone (compiles 56 and 88 s, 5 steps x 2 runs each), so its cap is
+# 330 s (240 cut EA); the whole call then needs DEADLINE ~600 for stage 4 (B = 50), or run stage 4 in a call of its own.
 # $OUT: batched_timing_auto_b1000.json, episode_timing_split_auto.json, bench_host_step.json,
 # batched_timing_auto_b50.json, results.tgz (logs and markdown).
 set -u
@@ -17,7 +19,7 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the wheel preflight
 RO="--random-obs .data/random_obs_hopper.npy"
 common="experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 $RO --conv-impl auto"
-stage 240 python3 $common --unroll-ls --parts batched --batch 1000 --batched-steps 5 --timed-runs 2 \
+stage 330 python3 $common --unroll-ls --parts batched --batch 1000 --batched-steps 5 --timed-runs 2 \
   --out /tmp/b1000 > /tmp/logs/batched_b1000.log 2>&1; echo "batched_b1000 rc=$? at $(( $(date +%s) - START )) s"
 cp /tmp/b1000/batched_timing.json "$OUT/batched_timing_auto_b1000.json" 2>/dev/null; cat /tmp/b1000/timing.md 2>/dev/null
 stage 110 python3 $common --parts ea_split,ea_host --out /tmp/split > /tmp/logs/host_split.log 2>&1
