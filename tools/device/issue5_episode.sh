@@ -16,7 +16,7 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the wheel preflight
 CMDBUF=${CMDBUF:---xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL}
 RO=.data/random_obs_hopper.npy
-common="experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO --conv-impl auto"
+common="experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO --conv-impl auto ${EXTRA:-}"  # EXTRA: e.g. a tiny CPU dry run
 run() {  # name cap flags... : one timing.py run into /tmp/ep_<name>, its rows to $OUT
   local name=$1 cap=$2; shift 2
   stage "$cap" python3 $common "$@" --out /tmp/ep_$name > /tmp/logs/ep_$name.log 2>&1
