@@ -12,8 +12,9 @@ call blocked on its result as the episode loop does:
     fresh plan): two ensemble passes, the "any episode needs a plan" conditional, bookkeeping;
   - plan: DD's step, which samples a plan every call (K denoiser calls of 2 rows, guided);
   - split_decide: `jaxplan.planners.split`'s decision with the ensemble on the host CPU (the
-    split episode's whole planless step but for the env), and split_replan: its sampler call on
-    the default device with the plan's copy back to the CPU;
+    split episode's whole planless step but for the env); split_decide_cold: the same with the
+    caches flushed before each call (64 MB read, untimed), the weights read from memory again;
+    split_replan: its sampler call on the default device with the plan's copy back to the CPU;
   - gym: one Gymnasium Hopper-v4 step (MuJoCo C).
 
 Random weights (as experiments/timing.py): the timings are real, the returns are not.
@@ -46,11 +47,14 @@ from jaxplan.planners.split import make_split_planner  # noqa: E402
 from jaxplan.provenance import command_line, device_name, git_commit  # noqa: E402
 
 
-def median_ms(fn: Callable[[], Any], repeats: int) -> float:
-    """Median wall-clock milliseconds of `fn()` with its result copied to the host, after a warm-up."""
+def median_ms(fn: Callable[[], Any], repeats: int, before: Callable[[], Any] | None = None) -> float:
+    """Median wall-clock milliseconds of `fn()` with its result copied to the host, after a warm-up;
+    `before()`, if given, runs untimed ahead of every call."""
     np.asarray(jax.tree.leaves(fn())[0])
     times = []
     for _ in range(repeats):
+        if before is not None:
+            before()
         t0 = time.perf_counter()
         np.asarray(jax.tree.leaves(fn())[0])
         times.append(time.perf_counter() - t0)
@@ -98,6 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     dnorm_acc = jax.device_put(params.diffuser_normalizer, split.plan_device)
     plan_cpu, index = jax.device_put(st.plan, cpu), np.full((1,), 2, np.int32)
 
+    flush = np.ones(16 * 2**20, np.float32)  # 64 MB, past the last-level caches of the CPUs used so far
+
+    def evict():
+        return float(flush.sum())
+
     def gym_step():
         gym_env.step(np.zeros(env.action_size))
         return np.zeros(1)
@@ -109,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         "ea_no_plan": median_ms(lambda: ea_step(params, st, obs, key), r),
         "plan": median_ms(lambda: dd_step(params, st, obs, key), plan_repeats),
         "split_decide": median_ms(lambda: split.decide(ens_cpu, norm_cpu, obs, plan_cpu, index), r),
+        # the same after reading 64 MB, which evicts the ensemble's weights (5.5 MB) from the caches
+        "split_decide_cold": median_ms(lambda: split.decide(ens_cpu, norm_cpu, obs, plan_cpu, index), r, evict),
         "split_replan": median_ms(
             lambda: jax.device_put(split.replan(unet_acc, dnorm_acc, key, np.int32(3), obs), cpu), plan_repeats),
         "gym": median_ms(gym_step, r),

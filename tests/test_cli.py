@@ -144,7 +144,7 @@ def test_bench_host_step_times_every_piece_of_a_host_step(tmp_path):
                                  "--random-obs", str(ro), "--out", str(out)]) == 0
     row = json.loads((out / "bench_host_step.json").read_text())
     pieces = row["median_ms"]
-    assert set(pieces) == {"dispatch", "ensemble", "ea_no_plan", "plan", "split_decide", "split_replan", "gym"}
+    assert set(pieces) == {"dispatch", "ensemble", "ea_no_plan", "plan", "split_decide", "split_decide_cold", "split_replan", "gym"}
     assert all(v > 0 for v in pieces.values())
     # a plan is K = 3 guided U-Net calls; the no-op dispatch does no work at all
     assert pieces["plan"] > pieces["dispatch"]

@@ -8,9 +8,11 @@
 #   1. default XLA flags (session 44's setting, now with the NumPy-returning actor);
 #   2. CUDA-graph command buffers capturing loops and conditionals (one graph per 100-step plan);
 #   3. as 2 with the U-Net on bfloat16 operands (--sample-dtype bfloat16);
-#   4. EA and DD batched at B = 50 (MJX, unrolled line searches), the ratio session 44's call could not reach.
+#   4. bench_host_step.py, now with split_decide_cold: the decision after a cache flush (on the 2-core CPU
+#      2.7x the warm one: is that the 1.1 ms?);
+#   5. EA and DD batched at B = 50 (MJX, unrolled line searches), the ratio session 44's call could not reach.
 # Carry .whl and .data/random_obs_hopper.npy; `bash tools/device/slim_tree.sh on` first.
-# $OUT: episode_timing_{default,cmdbuf,cmdbuf_bf16}.json, batched_timing_b50.json, logs.tgz.
+# $OUT: episode_timing_{default,cmdbuf,cmdbuf_bf16}.json, bench_host_step.json, batched_timing_b50.json, logs.tgz.
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the wheel preflight
@@ -28,8 +30,10 @@ run() {  # name cap flags... : one timing.py run into /tmp/ep_<name>, its rows t
 run default 90 --parts ea_split
 XLA_FLAGS="$CMDBUF" run cmdbuf 90 --parts ea_split
 XLA_FLAGS="$CMDBUF" run cmdbuf_bf16 90 --parts ea_split --sample-dtype bfloat16
+stage 100 python3 experiments/bench_host_step.py --random-obs $RO --conv-impl auto ${EXTRA_BENCH:-} --out /tmp/ep_bhs > /tmp/logs/ep_bhs.log 2>&1
+echo "bench_host_step rc=$? at $(( $(date +%s) - START )) s"; cp /tmp/ep_bhs/bench_host_step.json "$OUT/" 2>/dev/null; grep "^|" /tmp/ep_bhs/bench_host_step.md 2>/dev/null
 run b50 280 --unroll-ls --parts batched --batch 50 --batched-steps 10 --timed-runs 2
 rm -f "$OUT"/batched_timing_{default,cmdbuf,cmdbuf_bf16}.json "$OUT"/episode_timing_b50.json
-for n in default cmdbuf cmdbuf_bf16 b50; do cp -r /tmp/ep_$n /tmp/logs/ 2>/dev/null; done
+for n in default cmdbuf cmdbuf_bf16 bhs b50; do cp -r /tmp/ep_$n /tmp/logs/ 2>/dev/null; done
 tar czf "$OUT/logs.tgz" -C /tmp logs
 ls -la "$OUT"
