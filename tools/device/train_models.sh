@@ -15,6 +15,8 @@
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
 # DTYPE: the diffusers' compute dtype (default float32; bfloat16 trained the paper-size U-Net 2.3x faster
 # at batch 32 on the H100 in session 13 with the loss within 2% after 80 steps, docs/benchmarks.md).
+# To train committed diffusers on: `bash tools/device/prep_diffusers.sh <dataset> <dataset>` (slims the tree to the
+# two, copies their packed datasets to .data/pk2, prints DDS=), DTYPE=bfloat16 (session 44: 164 steps/s each, two at once).
 # The 64 MiB tree limit: `bash tools/device/slim_tree.sh on` before the call (`off` after it) leaves 2.7 MiB
 # of tracked files; with the wheels (18.5 MiB) that fits three datasets (walker2d-ME, hopper-medium,
 # walker2d-medium: 24.8 MiB) but not also the hopper-ME file and its 15 MB init export (`slim_tree.sh on
