@@ -228,6 +228,7 @@ def make_unet(config: UnetConfig, conv_impl: str = "xla") -> UnetNetwork:
       conv_impl: how convolutions are computed, "xla" (lax.conv_general_dilated), "matmul" (one
         GEMM each, nets/conv.py) or "auto" (per call: "matmul" on a GPU for at most
         AUTO_MATMUL_MAX_ROWS rows, else "xla"); the parameters are the same arrays every way.
+        Training uses this default; the planners (`jaxplan.planners.build.denoiser`) pass "auto".
     Returns:
       UnetNetwork with `init(rng) -> params` (a flax variables dict) and
       `apply(params, x, t, returns, keep_mask) -> eps` [B, H, obs_dim].
