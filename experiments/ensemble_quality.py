@@ -25,7 +25,7 @@ import numpy as np
 import jaxplan.envs as envs
 from jaxplan.cli import positive_int
 from jaxplan.data import load_d4rl
-from jaxplan.data.windows import raw_transitions, transition_rows
+from jaxplan.data.windows import transition_rows, transitions_at
 from jaxplan.nets import predict
 from jaxplan.provenance import run_meta
 from jaxplan.training import load_ensemble
@@ -43,10 +43,8 @@ def sample_rows(dataset, n: int, seed: int) -> np.ndarray:
 
 
 def sample_pairs(dataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """n transitions (s, s_next, a) drawn without replacement, never across an episode boundary."""
-    s, s_next, a = raw_transitions(dataset)
-    pick = np.searchsorted(transition_rows(dataset), sample_rows(dataset, n, seed))
-    return s[pick], s_next[pick], a[pick]
+    """n transitions (s, s_next, a) drawn without replacement, never across an episode boundary (at ``sample_rows``)."""
+    return transitions_at(dataset, sample_rows(dataset, n, seed))
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:

@@ -31,11 +31,12 @@ import numpy as np
 import jaxplan.envs as envs
 from jaxplan.cli import positive_int
 from jaxplan.data import load_d4rl
+from jaxplan.data.windows import transitions_at
 from jaxplan.nets import predict
 from jaxplan.planners.build import LoadedModels, load_models, sampler_from_models
 from jaxplan.provenance import run_meta
 
-from ensemble_quality import QUANTILES, sample_pairs, sample_rows
+from ensemble_quality import QUANTILES, sample_rows
 
 
 def simulate_next(env, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -154,8 +155,8 @@ def main(argv=None) -> int:
     models = load_models(args.diffuser, args.ensemble, env=args.env)
     env = envs.make(args.env) if args.env else None
     dataset = load_d4rl(args.dataset, obs_dim=env and env.observation_size, action_dim=env and env.action_size)
-    s, s_next, a = sample_pairs(dataset, args.transitions, args.seed)
     rows = sample_rows(dataset, args.transitions, args.seed)
+    s, s_next, a = transitions_at(dataset, rows)
     qpos, qvel = dataset.infos.get("qpos"), dataset.infos.get("qvel")
     replay = env is not None and qpos is not None and qvel is not None
     if not replay:

@@ -214,12 +214,17 @@ def transition_rows(dataset: Dataset) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+def transitions_at(dataset: Dataset, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s_t, s_{t+1}, a_t) at the given rows t (some of ``transition_rows``), as host arrays."""
+    nxt = dataset.next_observations[rows] if dataset.next_observations is not None else dataset.observations[rows + 1]
+    return dataset.observations[rows], nxt, dataset.actions[rows]
+
+
 def raw_transitions(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(s_t, s_{t+1}, a_t) as host arrays, never across an episode boundary (see ``transition_arrays``)."""
     if dataset.next_observations is not None:
         return dataset.observations, dataset.next_observations, dataset.actions
-    idx = transition_rows(dataset)
-    return dataset.observations[idx], dataset.observations[idx + 1], dataset.actions[idx]
+    return transitions_at(dataset, transition_rows(dataset))
 
 
 def transition_arrays(
