@@ -14,8 +14,12 @@ call blocked on its result as the episode loop does:
   - split_decide: `jaxplan.planners.split`'s decision with the ensemble on the host CPU (the
     split episode's whole planless step but for the env); split_decide_cold: the same with the
     caches flushed before each call (64 MB read, untimed), the weights read from memory again;
+    split_decide_after_gym: the same right after an untimed Gymnasium step, the episode's own
+    pattern (session 45, H200 host: the episode's decisions took 0.53 ms median against 0.156
+    back to back);
     split_replan: its sampler call on the default device with the plan's copy back to the CPU;
   - gym: one Gymnasium Hopper-v4 step (MuJoCo C).
+--pieces times a subset (the split ones alone skip compiling the one-jitted EA and DD steps).
 
 Random weights (as experiments/timing.py): the timings are real, the returns are not.
 GPU:  python experiments/bench_host_step.py --out DIR
@@ -47,6 +51,19 @@ from jaxplan.planners.split import make_split_planner  # noqa: E402
 from jaxplan.provenance import command_line, device_name, git_commit  # noqa: E402
 
 
+PIECES = ("dispatch", "ensemble", "ea_no_plan", "plan", "split_decide", "split_decide_cold", "split_decide_after_gym",
+          "split_replan", "gym")
+
+
+def _piece_list(text: str) -> tuple[str, ...]:
+    """--pieces: names from PIECES, comma-separated, in PIECES' order."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = sorted(set(names) - set(PIECES))
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown piece(s) {bad or text!r}; choose from {','.join(PIECES)}")
+    return tuple(n for n in PIECES if n in names)
+
+
 def median_ms(fn: Callable[[], Any], repeats: int, before: Callable[[], Any] | None = None) -> float:
     """Median wall-clock milliseconds of `fn()` with its result copied to the host, after a warm-up;
     `before()`, if given, runs untimed ahead of every call."""
@@ -72,36 +89,50 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=positive_int, default=200, help="timed calls per piece (the plan piece: a tenth)")
     add_denoiser_flags(ap)  # --conv-impl, --sample-dtype (timing.build_planner_parts reads both)
     ap.add_argument("--random-obs", help="timing.py --save-random-obs file (spares an MJX rollout's compile)")
+    ap.add_argument("--pieces", type=_piece_list, default=PIECES, help="comma-separated subset of: " + ",".join(PIECES))
     args = ap.parse_args(argv)
     env = envs.make(args.env, terminate_when_unhealthy=False, episode_length=None)
     parts_args = argparse.Namespace(random_obs=args.random_obs, diffuser=None, horizon=args.horizon, dim=args.dim,
                                     K=args.K, fractions=[1.0], **denoiser_options(args))
     sample, _, ecfg, pcfg, params, _, n_params, _ = timing.build_planner_parts(parts_args, env)
-    ea = make_planner(sample, ecfg, pcfg, delta=float("inf"))
-    dd = make_planner(sample, ecfg, pcfg.replace(method="dd"))
     gym_env = make_gym_env(args.env, terminate_when_unhealthy=False)
     obs0, _ = gym_env.reset(seed=0)
     obs = np.asarray(obs0, np.float32)[None]
     key, live = jax.random.PRNGKey(0), jnp.ones((1,), bool)
-    # A state holding a fresh plan (index 1 of H), so EA's next step needs none.
-    st = jax.jit(ea.step)(params, jax.jit(ea.init)(params, obs, key[None]), obs, live, key[None])[1]
-
-    noop = jax.jit(lambda p, s, o, k, t: (jnp.zeros((1, env.action_size)), s))
     norm = params.ensemble_normalizer
-    ens = jax.jit(lambda p, o: predict(ecfg, p, norm.normalize(o), norm.normalize(o)))
-    ea_step = jax.jit(lambda p, s, o, k: ea.step(p, s, o, live, k[None]))
-    dd_step = jax.jit(lambda p, s, o, k: dd.step(p, s, o, live, k[None]))
-    replans = int(ea_step(params, st, obs, key)[1].replans[0])
-    if replans != int(st.replans[0]):
-        raise SystemExit("the EA step from a fresh plan replanned; the no-plan timing would be wrong")
+    r, plan_repeats = args.repeats, max(1, args.repeats // 10)
+
+    def one_jitted() -> dict[str, Callable[[], float]]:
+        """The one-jitted host episode's pieces: its whole step and what it is made of."""
+        ea = make_planner(sample, ecfg, pcfg, delta=float("inf"))
+        # A state holding a fresh plan (index 1 of H), so EA's next step needs none.
+        st = jax.jit(ea.step)(params, jax.jit(ea.init)(params, obs, key[None]), obs, live, key[None])[1]
+        dd = make_planner(sample, ecfg, pcfg.replace(method="dd"))
+        noop = jax.jit(lambda p, s, o, k, t: (jnp.zeros((1, env.action_size)), s))
+        ens = jax.jit(lambda p, o: predict(ecfg, p, norm.normalize(o), norm.normalize(o)))
+        ea_step = jax.jit(lambda p, s, o, k: ea.step(p, s, o, live, k[None]))
+        dd_step = jax.jit(lambda p, s, o, k: dd.step(p, s, o, live, k[None]))
+        return {
+            "dispatch": lambda: median_ms(lambda: noop(params, st, obs, key, np.int32(3)), r),
+            "ensemble": lambda: median_ms(lambda: ens(params.ensemble, obs), r),
+            "ea_no_plan": lambda: ea_no_plan(ea_step, st),
+            "plan": lambda: median_ms(lambda: dd_step(params, st, obs, key), plan_repeats),
+        }
+
+    def ea_no_plan(ea_step, st) -> float:
+        if int(ea_step(params, st, obs, key)[1].replans[0]) != int(st.replans[0]):
+            raise SystemExit("the EA step from a fresh plan replanned; the no-plan timing would be wrong")
+        return median_ms(lambda: ea_step(params, st, obs, key), r)
 
     split = make_split_planner(sample, ecfg, pcfg)
     cpu = split.decide_device
     ens_cpu, norm_cpu = jax.device_put(params.ensemble, cpu), jax.device_put(norm, cpu)
     unet_acc = jax.device_put(params.unet, split.plan_device)
     dnorm_acc = jax.device_put(params.diffuser_normalizer, split.plan_device)
-    plan_cpu, index = jax.device_put(st.plan, cpu), np.full((1,), 2, np.int32)
-
+    # The decision's cost does not depend on the plan's values (no data-dependent branch): a plan of
+    # the current observation, repeated, spares compiling a sampler for the split pieces.
+    plan_cpu = jax.device_put(np.broadcast_to(obs, (1, args.horizon, obs.shape[1])).copy(), cpu)
+    index = np.full((1,), 2, np.int32)
     flush = np.ones(16 * 2**20, np.float32)  # 64 MB, past the last-level caches of the CPUs used so far
 
     def evict():
@@ -111,19 +142,21 @@ def main(argv: list[str] | None = None) -> int:
         gym_env.step(np.zeros(env.action_size))
         return np.zeros(1)
 
-    r, plan_repeats = args.repeats, max(1, args.repeats // 10)
-    pieces = {
-        "dispatch": median_ms(lambda: noop(params, st, obs, key, np.int32(3)), r),
-        "ensemble": median_ms(lambda: ens(params.ensemble, obs), r),
-        "ea_no_plan": median_ms(lambda: ea_step(params, st, obs, key), r),
-        "plan": median_ms(lambda: dd_step(params, st, obs, key), plan_repeats),
-        "split_decide": median_ms(lambda: split.decide(ens_cpu, norm_cpu, obs, plan_cpu, index), r),
+    def decide():
+        return split.decide(ens_cpu, norm_cpu, obs, plan_cpu, index)
+
+    timers = {
+        "split_decide": lambda: median_ms(decide, r),
         # the same after reading 64 MB, which evicts the ensemble's weights (5.5 MB) from the caches
-        "split_decide_cold": median_ms(lambda: split.decide(ens_cpu, norm_cpu, obs, plan_cpu, index), r, evict),
-        "split_replan": median_ms(
+        "split_decide_cold": lambda: median_ms(decide, r, evict),
+        "split_decide_after_gym": lambda: median_ms(decide, r, gym_step),
+        "split_replan": lambda: median_ms(
             lambda: jax.device_put(split.replan(unet_acc, dnorm_acc, key, np.int32(3), obs), cpu), plan_repeats),
-        "gym": median_ms(gym_step, r),
+        "gym": lambda: median_ms(gym_step, r),
     }
+    if set(args.pieces) & {"dispatch", "ensemble", "ea_no_plan", "plan"}:
+        timers.update(one_jitted())
+    pieces = {name: timers[name]() for name in args.pieces}
     result = {"env": args.env, "device": device_name(), "unet_params": n_params, **denoiser_options(args),
               "K": args.K, "median_ms": pieces, "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""),
               "git_commit": git_commit(), "command": command_line()}

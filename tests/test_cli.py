@@ -144,12 +144,19 @@ def test_bench_host_step_times_every_piece_of_a_host_step(tmp_path):
                                  "--random-obs", str(ro), "--out", str(out)]) == 0
     row = json.loads((out / "bench_host_step.json").read_text())
     pieces = row["median_ms"]
-    assert set(pieces) == {"dispatch", "ensemble", "ea_no_plan", "plan", "split_decide", "split_decide_cold", "split_replan", "gym"}
+    assert list(pieces) == list(bench_host_step.PIECES)
+    assert "split_decide_after_gym" in pieces
     assert all(v > 0 for v in pieces.values())
     # a plan is K = 3 guided U-Net calls; the no-op dispatch does no work at all
     assert pieces["plan"] > pieces["dispatch"]
     assert row["conv_impl"] == "matmul" and row["sample_dtype"] == "float32" and row["K"] == 3
     assert "| split_replan |" in (out / "bench_host_step.md").read_text()
+    # --pieces: a subset in the table's order; a misspelt name is refused before any work
+    assert bench_host_step._piece_list("gym, split_decide") == ("split_decide", "gym")
+    import argparse
+    import pytest
+    with pytest.raises(argparse.ArgumentTypeError, match="split_decid"):
+        bench_host_step._piece_list("split_decid")
 
 
 def test_bench_env_compiles_ahead_and_keeps_every_timed_run(tmp_path):

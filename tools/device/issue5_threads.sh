@@ -1,0 +1,31 @@
+#!/bin/bash
+# A short device call for issue 5's split episode: are its planless steps slow because XLA's CPU thread
+# pool sleeps between decisions? Session 45 (H200 host, Intel Xeon 16 cores): the episode's decisions
+# took 0.53 ms median, 3.4x bench_host_step's back-to-back 0.156 ms (after a cache flush: 0.755).
+# On the 2-core CPU no such gap shows. Stages, most telling first:
+#   1. bench_host_step.py, the split pieces only (no U-Net compile): decide back to back, after a cache
+#      flush, after an untimed Gymnasium step (the episode's pattern), the Gymnasium step;
+#   2. the same with XLA's CPU dots single-threaded (--xla_cpu_multi_thread_eigen=false);
+#   3. the split 1000-step episode (timing.py --parts ea_split) with that flag, if stage 2 helps or not.
+# Carry .whl and .data/random_obs_hopper.npy; `bash tools/device/slim_tree.sh on` first.
+# $OUT: bench_host_step_{default,single}.json, episode_timing_single.json, logs.tgz.
+set -u
+OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
+DEADLINE=${DEADLINE:-170}; source tools/device/clock.sh  # left, stage, the wheel preflight
+RO=.data/random_obs_hopper.npy
+SINGLE=--xla_cpu_multi_thread_eigen=false
+bench() {  # name : the split pieces into /tmp/bh_<name>
+  stage 45 python3 experiments/bench_host_step.py --random-obs $RO --conv-impl auto ${EXTRA_BENCH:-} \
+    --pieces split_decide,split_decide_cold,split_decide_after_gym,gym --out /tmp/bh_$1 > /tmp/logs/bh_$1.log 2>&1
+  echo "bench $1 rc=$? at $(( $(date +%s) - START )) s"
+  cp /tmp/bh_$1/bench_host_step.json "$OUT/bench_host_step_$1.json" 2>/dev/null; grep "^|" /tmp/bh_$1/bench_host_step.md 2>/dev/null
+}
+bench default
+XLA_FLAGS=$SINGLE bench single
+XLA_FLAGS=$SINGLE stage 90 python3 experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO --conv-impl auto \
+  ${EXTRA:-} --parts ea_split --out /tmp/ep_single > /tmp/logs/ep_single.log 2>&1
+echo "episode single rc=$? at $(( $(date +%s) - START )) s"
+cp /tmp/ep_single/episode_timing.json "$OUT/episode_timing_single.json" 2>/dev/null; grep "^|" /tmp/ep_single/timing.md 2>/dev/null
+for n in bh_default bh_single ep_single; do cp -r /tmp/$n /tmp/logs/ 2>/dev/null; done
+tar czf "$OUT/logs.tgz" -C /tmp logs
+ls -la "$OUT"
