@@ -15,8 +15,8 @@ call blocked on its result as the episode loop does:
     split episode's whole planless step but for the env); split_decide_cold: the same with the
     caches flushed before each call (64 MB read, untimed), the weights read from memory again;
     split_decide_after_gym: the same right after an untimed Gymnasium step, the episode's own
-    pattern (session 45, H200 host: the episode's decisions took 0.53 ms median against 0.156
-    back to back);
+    pattern (session 45, H200 host: the episode's decisions took 0.45-0.53 ms median, this piece
+    0.227 ms against 0.217 back to back, so the env step between them does not explain the gap);
     split_replan: its sampler call on the default device with the plan's copy back to the CPU;
   - gym: one Gymnasium Hopper-v4 step (MuJoCo C).
 --pieces times a subset (the split ones alone skip compiling the one-jitted EA and DD steps).
@@ -112,17 +112,18 @@ def main(argv: list[str] | None = None) -> int:
         ens = jax.jit(lambda p, o: predict(ecfg, p, norm.normalize(o), norm.normalize(o)))
         ea_step = jax.jit(lambda p, s, o, k: ea.step(p, s, o, live, k[None]))
         dd_step = jax.jit(lambda p, s, o, k: dd.step(p, s, o, live, k[None]))
+
+        def ea_no_plan() -> float:
+            if int(ea_step(params, st, obs, key)[1].replans[0]) != int(st.replans[0]):
+                raise SystemExit("the EA step from a fresh plan replanned; the no-plan timing would be wrong")
+            return median_ms(lambda: ea_step(params, st, obs, key), r)
+
         return {
             "dispatch": lambda: median_ms(lambda: noop(params, st, obs, key, np.int32(3)), r),
             "ensemble": lambda: median_ms(lambda: ens(params.ensemble, obs), r),
-            "ea_no_plan": lambda: ea_no_plan(ea_step, st),
+            "ea_no_plan": ea_no_plan,
             "plan": lambda: median_ms(lambda: dd_step(params, st, obs, key), plan_repeats),
         }
-
-    def ea_no_plan(ea_step, st) -> float:
-        if int(ea_step(params, st, obs, key)[1].replans[0]) != int(st.replans[0]):
-            raise SystemExit("the EA step from a fresh plan replanned; the no-plan timing would be wrong")
-        return median_ms(lambda: ea_step(params, st, obs, key), r)
 
     split = make_split_planner(sample, ecfg, pcfg)
     cpu = split.decide_device

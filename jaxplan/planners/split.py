@@ -82,10 +82,11 @@ def run_split_episode(
         st.update(plan=on_cpu(np.zeros((1, h, obs.shape[1]), np.float32)), index=h, replans=0, last_u=0.0)
 
         def decide(obs: np.ndarray, index: int) -> tuple[np.ndarray, float]:
-            # Host arrays (obs, index) follow the committed weights onto their device; one device_get
-            # brings back both outputs as NumPy (no jax indexing or conversion op per step).
-            action, u = jax.device_get(planner.decide(ens, enorm, obs, st["plan"], np.full((1,), index, np.int32)))
-            return action, float(u[0])
+            # Host arrays (obs, index) follow the committed weights onto their device. Both outputs come
+            # back through np.asarray, a view of the CPU buffer: jax.device_get of the pair cost 66 us
+            # per step against 14 on a 2-core AMD EPYC (session 45), and no jax op runs per step.
+            action, u = planner.decide(ens, enorm, obs, st["plan"], np.full((1,), index, np.int32))
+            return np.asarray(action), float(np.asarray(u)[0])
 
         def act(obs: np.ndarray, t: int) -> np.ndarray:
             need = st["index"] >= h
