@@ -7,14 +7,16 @@
 #      flush, after an untimed Gymnasium step (the episode's pattern), the Gymnasium step;
 #   2. the same with XLA's CPU dots single-threaded (--xla_cpu_multi_thread_eigen=false);
 #   3. the split 1000-step episode (timing.py --parts ea_split) with that flag, then (EPISODE_DEFAULT=1)
-#      under default flags in the same call, so the two compare on one host.
+#      under default flags in the same call, so the two compare on one host;
+#   4. DD's 1000-step host episode under default flags (--parts dd_host), issue 5's B = 1 reference
+#      (session 13, H100, XLA's convolutions: 90.2 s), if time is left.
 # Session 45's call (H200, DEADLINE 150, without stage 3's default episode): stage 1 showed no gap after a
 # Gymnasium step (0.227 against 0.217 ms), stage 2 none from the flag (0.223), the episode 1.21 s.
 # Carry .whl and .data/random_obs_hopper.npy; `bash tools/device/slim_tree.sh on` first.
-# $OUT: bench_host_step_{default,single}.json, episode_timing_{single,default}.json, logs.tgz.
+# $OUT: bench_host_step_{default,single}.json, episode_timing_{single,default,dd}.json, logs.tgz.
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
-DEADLINE=${DEADLINE:-220}; source tools/device/clock.sh  # left, stage, the wheel preflight
+DEADLINE=${DEADLINE:-380}; source tools/device/clock.sh  # left, stage, the wheel preflight
 RO=.data/random_obs_hopper.npy
 SINGLE=--xla_cpu_multi_thread_eigen=false
 bench() {  # name : the split pieces into /tmp/bh_<name>
@@ -25,14 +27,15 @@ bench() {  # name : the split pieces into /tmp/bh_<name>
 }
 bench default
 XLA_FLAGS=$SINGLE bench single
-episode() {  # name : the split episode into /tmp/ep_<name>
-  stage 90 python3 experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO --conv-impl auto \
-    ${EXTRA:-} --parts ea_split --out /tmp/ep_$1 > /tmp/logs/ep_$1.log 2>&1
+episode() {  # name [parts cap] : one host episode into /tmp/ep_<name>
+  stage ${3:-90} python3 experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO --conv-impl auto \
+    ${EXTRA:-} --parts ${2:-ea_split} --out /tmp/ep_$1 > /tmp/logs/ep_$1.log 2>&1
   echo "episode $1 rc=$? at $(( $(date +%s) - START )) s"
   cp /tmp/ep_$1/episode_timing.json "$OUT/episode_timing_$1.json" 2>/dev/null; grep "^|" /tmp/ep_$1/timing.md 2>/dev/null
 }
 XLA_FLAGS=$SINGLE episode single
 [ "${EPISODE_DEFAULT:-1}" = 1 ] && episode default
-for n in bh_default bh_single ep_single ep_default; do cp -r /tmp/$n /tmp/logs/ 2>/dev/null; done
+[ "${DD_EPISODE:-1}" = 1 ] && episode dd dd_host 150
+for n in bh_default bh_single ep_single ep_default ep_dd; do cp -r /tmp/$n /tmp/logs/ 2>/dev/null; done
 tar czf "$OUT/logs.tgz" -C /tmp logs
 ls -la "$OUT"
