@@ -107,9 +107,9 @@ def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int
     def start(obs: np.ndarray) -> Actor:
         state["st"] = jax.block_until_ready(init(params, obs, init_keys))
 
-        def act(obs: np.ndarray, t: int):
+        def act(obs: np.ndarray, t: int) -> np.ndarray:
             a, state["st"] = step(params, state["st"], obs, key_steps, np.int32(t))
-            return a
+            return np.asarray(a)  # one copy to the host; indexing the jax array would run an op per step
 
         return act
 
