@@ -79,14 +79,16 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
     std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)
     next_err = np.abs(plan[:, 1] - s_next) / std  # [N, D]
     data_step = np.abs(s_next - s) / std
+    plan_step = np.abs(np.diff(plan, axis=1)) / std  # [N, H-1, D]
     row = {}
     if env is not None and qpos is not None and qvel is not None:
         obs0, (sim_plan, sim_data) = simulate_next(env, qpos, qvel, np.stack([a_plan, a]))
+        feasibility = np.abs(plan[:, 1] - sim_plan) / std  # [N, D]
         row.update({
             "replay_start_max_abs_diff": float(np.abs(obs0 - s).max()),  # reset_to(qpos, qvel) gives back s_t
             "replay_data_action_error_std": float((np.abs(sim_data - s_next) / std).mean()),
-            "feasibility_error_std": float((np.abs(plan[:, 1] - sim_plan) / std).mean()),
-            "feasibility_error_std_per_dim": (np.abs(plan[:, 1] - sim_plan) / std).mean(axis=0).tolist(),
+            "feasibility_error_std": float(feasibility.mean()),
+            "feasibility_error_std_per_dim": feasibility.mean(axis=0).tolist(),
             "plan_action_outcome_error_std": float((np.abs(sim_plan - s_next) / std).mean()),
         })
     return {
@@ -97,9 +99,9 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
         "next_state_error_over_data_step": float(next_err.mean() / max(data_step.mean(), 1e-12)),
         "next_state_error_std_per_dim": next_err.mean(axis=0).tolist(),
         "data_step_std_per_dim": data_step.mean(axis=0).tolist(),
-        "plan_step_std": float((np.abs(np.diff(plan, axis=1)) / std).mean()),
+        "plan_step_std": float(plan_step.mean()),
         # |plan[h+1] - plan[h]| by h: a plan that does not join its inpainted start jumps at h = 0
-        "plan_step_std_per_position": (np.abs(np.diff(plan, axis=1)) / std).mean(axis=(0, 2)).tolist(),
+        "plan_step_std_per_position": plan_step.mean(axis=(0, 2)).tolist(),
         "action_error_plan": float(np.abs(a_plan - a).mean()),
         "action_error_ensemble_on_data": float(np.abs(a_data - a).mean()),
         "u_plan_quantiles": {str(q): float(np.quantile(u_plan, q)) for q in QUANTILES},
