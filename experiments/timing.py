@@ -186,9 +186,14 @@ def main(argv=None) -> int:
                                          "(default: a 50-step MJX rollout of 32 episodes, compiled here)")
     ap.add_argument("--save-random-obs", help="write that rollout's observations to this .npy and exit")
     add_denoiser_flags(ap)  # --conv-impl, --sample-dtype
+    ap.add_argument("--cpu-inline", action="store_true",
+                    help="run XLA:CPU computations inline in the calling thread (jax_cpu_enable_async_dispatch=False): "
+                         "the split episode's decision then needs no thread hand-off per step")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/timing")
     args = ap.parse_args(argv)
+    if args.cpu_inline:  # before the CPU client exists
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
     if bool(args.diffuser) != bool(args.ensemble):
         ap.error("--diffuser and --ensemble go together")
     parts = args.parts.split(",")
@@ -223,7 +228,8 @@ def main(argv=None) -> int:
     variant = {"sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}  # how the denoiser ran, in every row
     meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
             "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__,
-            "xla_flags": os.environ.get("XLA_FLAGS", ""), **variant}
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "cpu_async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]), **variant}
     out = {"table2": [], "episode": [], "batched": []}
     curves: dict = {}
 

@@ -8,6 +8,8 @@
 # both datasets' ensemble_nll.msgpack, 41 MiB with the wheels, measured); the persistent XLA cache in runs/jax_cache/ (hopper's and walker2d's
 # grid programs, compiled by the first call). $OUT: summary.md, results.tar (each grid's evaluate.json,
 # grid.png and log), and the diffusers named in RETURN (default the fifth, walker2d-medium-replay's).
+# HEADS (default nll; e.g. "mse" or "nll mse"): which committed ensembles each dataset's grids use; a GRIDS
+# entry NAME:HEAD (e.g. hopper-medium:mse) names its own.
 set -u
 OUT=${OUT:-/tmp/out}; rm -rf /tmp/summary.md /tmp/grid /tmp/logs  # the first call's, already back
 mkdir -p "$OUT" /tmp/logs /tmp/grid
@@ -23,10 +25,13 @@ ls runs/device_models runs/jax_cache 2>/dev/null | head -20
 names=($GRIDS); pids=()
 for (( q = 0; q < PAR; q++ )); do
   ( for (( j = q; j < ${#names[@]}; j += PAR )); do
-      name=${names[$j]}; env=${name%%-*}; ds=${name#*-}
+      name=${names[$j]%%:*}; env=${name%%-*}; ds=${name#*-}
+      heads=${HEADS:-nll}; [[ ${names[$j]} == *:* ]] && heads=${names[$j]#*:}  # GRIDS entry NAME:HEAD
       dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack
       [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack  # committed (all six since session 43)
-      grid "$env" "$ds" "$dd" "$A/$name/ensemble_nll.msgpack" $(( DEADLINE - 30 ))
+      for head in $heads; do  # one grid per committed ensemble head, one after another
+        grid "$env" "$ds" "$dd" "$A/$name/ensemble_$head.msgpack" $(( DEADLINE - 30 ))
+      done
     done ) &
   pids+=($!)
 done
