@@ -232,13 +232,14 @@ def main(argv=None) -> int:
             "cpu_async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]), **variant}
     out = {"table2": [], "episode": [], "batched": []}
     curves: dict = {}
+    host_steps: dict = {}  # per-step wall-clock of each host episode (ms): whole step and its policy call
 
     def save() -> None:
         for key, name in (("episode", "episode_timing"), ("batched", "batched_timing"), ("table2", "table2")):
             with open(os.path.join(args.out, name + ".json"), "w") as f:
                 json.dump(out[key], f, indent=1)
         with open(os.path.join(args.out, "timing_meta.json"), "w") as f:
-            json.dump({**meta, "figure3_curves": curves}, f, indent=1)
+            json.dump({**meta, "figure3_curves": curves, "host_step_ms": host_steps}, f, indent=1)
         with open(os.path.join(args.out, "timing.md"), "w") as f:
             f.write(markdown(out, meta))
         if curves:
@@ -312,6 +313,7 @@ def main(argv=None) -> int:
         out["episode"].append(row)
         cum = np.cumsum(r.step_seconds)
         curves[f"{name} (host env)"] = [(0, 0.0)] + [(i, float(cum[i - 1])) for i in range(args.chunk, r.length + 1, args.chunk)]
+        host_steps[name] = {"step": np.round(r.step_seconds * 1e3, 4).tolist(), "policy_call": np.round(r.act_seconds * 1e3, 4).tolist()}
         print(json.dumps(row), flush=True)
 
     run_part = {
