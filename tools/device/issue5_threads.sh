@@ -12,6 +12,8 @@
 #      (session 13, H100, XLA's convolutions: 90.2 s), if time is left.
 # Session 45's call (H200, DEADLINE 150, without stage 3's default episode): stage 1 showed no gap after a
 # Gymnasium step (0.227 against 0.217 ms), stage 2 none from the flag (0.223), the episode 1.21 s.
+# Session 46 (a fresh start, DEADLINE 380): both bench stages ran out of their then 45-s caps (first imports and
+# compiles), so they are capped at 80 s now; the three episodes ran (1.24, 1.29 and DD 44.19 s).
 # Carry .whl and .data/random_obs_hopper.npy; `bash tools/device/slim_tree.sh on` first.
 # $OUT: bench_host_step_{default,single}.json, episode_timing_{single,default,dd}.json, logs.tgz.
 set -u
@@ -20,7 +22,8 @@ DEADLINE=${DEADLINE:-380}; source tools/device/clock.sh  # left, stage, the whee
 RO=.data/random_obs_hopper.npy
 SINGLE=--xla_cpu_multi_thread_eigen=false
 bench() {  # name : the split pieces into /tmp/bh_<name>
-  stage 45 python3 experiments/bench_host_step.py --random-obs $RO --conv-impl auto ${EXTRA_BENCH:-} \
+  rm -rf /tmp/bh_$1  # a skipped stage must not pass on an older run's files
+  stage 80 python3 experiments/bench_host_step.py --random-obs $RO --conv-impl auto ${EXTRA_BENCH:-} \
     --pieces split_decide,split_decide_cold,split_decide_after_gym,gym --out /tmp/bh_$1 > /tmp/logs/bh_$1.log 2>&1
   echo "bench $1 rc=$? at $(( $(date +%s) - START )) s"
   cp /tmp/bh_$1/bench_host_step.json "$OUT/bench_host_step_$1.json" 2>/dev/null; grep "^|" /tmp/bh_$1/bench_host_step.md 2>/dev/null
@@ -28,6 +31,7 @@ bench() {  # name : the split pieces into /tmp/bh_<name>
 bench default
 XLA_FLAGS=$SINGLE bench single
 episode() {  # name [parts cap] : one host episode into /tmp/ep_<name>
+  rm -rf /tmp/ep_$1  # a skipped stage must not pass on an older run's files
   stage ${3:-90} python3 experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO --conv-impl auto \
     ${EXTRA:-} --parts ${2:-ea_split} --out /tmp/ep_$1 > /tmp/logs/ep_$1.log 2>&1
   echo "episode $1 rc=$? at $(( $(date +%s) - START )) s"
