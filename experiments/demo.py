@@ -2,12 +2,14 @@
 
 1. Runs B hopper and walker2d episodes in parallel with a random policy and a PD controller
    and prints return, length and D4RL normalized score.
-2. Plans with the committed hopper medium-expert checkpoints (jaxplan/assets/models/, a
-   short-budget first training run: see its manifest), replanning every step (DD) or only
-   when the ensemble is uncertain (Ensemble Action at the manifest's two thresholds: the one
-   chosen by return on validation seeds and the one calibrated for 90% saved NFE), and
-   prints return, replans, saved NFE and wall-clock side by side. `--untrained` shows the same
-   accounting with tiny random-weight planners and a delta sweep in one batch instead.
+2. Plans with the committed checkpoints of one dataset (jaxplan/assets/models/<env>-<dataset>/,
+   default hopper medium; `--dataset hopper-medium-expert` for the other with thresholds; see
+   their manifests), replanning every step (DD) or only when the ensemble is uncertain
+   (Ensemble Action at the manifest's two thresholds: the one chosen by return on validation
+   seeds and the one calibrated for 90% saved NFE), and prints return, replans, saved NFE and
+   wall-clock side by side, then that dataset's Table I rows (full 1000-step episodes) from
+   docs/results/table1.json when the checkout has it. `--untrained` shows the same accounting
+   with tiny random-weight planners and a delta sweep in one batch instead.
 """
 
 from __future__ import annotations
@@ -105,21 +107,44 @@ def planner_table(batch: int, steps: int) -> None:
         )
 
 
-MODELS = os.path.join(os.path.dirname(envs.__file__), "..", "assets", "models", "hopper-medium-expert")
+MODELS = os.path.join(os.path.dirname(envs.__file__), "..", "assets", "models")
+TABLE1 = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "results", "table1.json")
 
 
-def trained_table(batch: int, steps: int) -> None:
-    """Part 2: DD vs Ensemble Action with the committed hopper medium-expert checkpoints."""
+def demo_datasets() -> list[str]:
+    """The committed datasets whose manifest names EA thresholds (the ones the demo can run)."""
+    names = []
+    for name in sorted(os.listdir(MODELS)) if os.path.isdir(MODELS) else []:
+        path = os.path.join(MODELS, name, "manifest.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                if "ea_nll_delta" in json.load(f):
+                    names.append(name)
+    return names
+
+
+def table1_rows(env: str, dataset: str) -> list[dict]:
+    """The dataset's Table I rows from docs/results/table1.json ([] outside a checkout)."""
+    if not os.path.exists(TABLE1):
+        return []
+    with open(TABLE1) as f:
+        return [r for r in json.load(f) if r["env"] == env and r["dataset"] == dataset]
+
+
+def trained_table(batch: int, steps: int, name: str) -> None:
+    """Part 2: DD vs Ensemble Action with one dataset's committed checkpoints, then its Table I rows."""
     from jaxplan.planners.build import load_models, planner_from_models
 
-    with open(os.path.join(MODELS, "manifest.json")) as f:
+    folder = os.path.join(MODELS, name)
+    with open(os.path.join(folder, "manifest.json")) as f:
         manifest = json.load(f)
-    models = load_models(os.path.join(MODELS, "diffuser_dim32.msgpack"), os.path.join(MODELS, "ensemble_nll.msgpack"))
+    models = load_models(os.path.join(folder, "diffuser_dim32.msgpack"), os.path.join(folder, "ensemble_nll.msgpack"))
     calibrated = float(manifest["ea_nll_delta"]["value"])
     selected = manifest.get("ea_nll_delta_selected", {}).get("value")
-    env = envs.make("hopper")
+    env_name, dataset = name.split("-", 1)
+    env = envs.make(env_name)
     dd_steps = manifest["files"]["diffuser_dim32.msgpack"]["steps"]
-    print(f"\n== hopper medium-expert, {batch} episodes x {steps} steps: committed checkpoints ==")
+    print(f"\n== {env_name} {dataset}, {batch} episodes x {steps} steps: committed checkpoints ==")
     print(f"   (DD U-Net dim 32 after {dd_steps:,} training steps, far below the paper's budget: see docs/results.md)")
     print(f"{'planner':36s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
     rows = [("EA-NLL", f"delta={calibrated:.3g}, for 90% saved", calibrated)]
@@ -140,12 +165,21 @@ def trained_table(batch: int, steps: int) -> None:
         res = jax.block_until_ready(runs[method](jax.random.PRNGKey(4), batch, params))
         dt = time.perf_counter() - t0
         ps = res.policy_state
-        score = envs.normalized_score("hopper", np.asarray(res.returns))
+        score = envs.normalized_score(env_name, np.asarray(res.returns))
         label = f"{name} ({note})" if note else name
         print(
             f"{label:36s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
             f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:>9s}"
         )
+    rows = table1_rows(env_name, dataset)
+    if rows:
+        src = rows[0].get("source", {})
+        print(f"\n   Table I for {env_name} {dataset} (docs/results/table1.json: full episodes, "
+              f"{src.get('device', 'device not recorded')}, git {src.get('commit', '?')}):")
+        for r in rows:
+            delta = "" if r["delta"] is None else f"delta={r['delta']:.3g}"
+            print(f"   {r['method']:14s} {delta:12s} {r['return_mean']:6.1f} +- {r['return_se']:4.1f} "
+                  f"at {r['saved_nfe']:6.1%} saved NFE over {r['episodes']} episodes")
 
 
 def main() -> None:
@@ -155,14 +189,19 @@ def main() -> None:
     ap.add_argument("--planner-steps", type=int, default=40)
     ap.add_argument("--planner-batch", type=int, default=2)
     ap.add_argument("--untrained", action="store_true", help="tiny random-weight planners instead of the checkpoints")
+    ap.add_argument("--dataset", default="hopper-medium",
+                    help="committed checkpoints to plan with (<env>-<dataset> whose manifest names EA thresholds)")
     args = ap.parse_args()
+    choices = demo_datasets()
+    if not args.untrained and choices and args.dataset not in choices:
+        ap.error(f"--dataset {args.dataset!r}: no committed checkpoints with EA thresholds; valid: {', '.join(choices)}")
     t0 = time.perf_counter()
     print(f"jaxplan demo on {jax.devices()[0].platform.upper()} ({jax.devices()[0].device_kind})")
     rollout_table(args.batch, args.steps)
-    if args.untrained or not os.path.exists(os.path.join(MODELS, "manifest.json")):
+    if args.untrained or not choices:
         planner_table(8, args.planner_steps)
     else:
-        trained_table(args.planner_batch, args.planner_steps)
+        trained_table(args.planner_batch, args.planner_steps, args.dataset)
     print(f"\ndone in {time.perf_counter() - t0:.0f} s (most of it XLA compilation)")
 
 

@@ -35,3 +35,19 @@ def test_model_file_matches_manifest_and_env(folder, name):
         assert name.startswith("dt")
         config, _, _ = load_dt(str(folder / name))
         assert config.env == env
+
+
+def test_manifest_thresholds_are_table1s():
+    """A manifest's EA thresholds (the demo's) are the deltas of its dataset's Table I rows."""
+    table1 = json.loads((MODELS.parents[2] / "docs" / "results" / "table1.json").read_text())
+    named = 0
+    for folder in sorted(MODELS.iterdir()):
+        manifest = json.loads((folder / "manifest.json").read_text())
+        if "ea_nll_delta" not in manifest:
+            continue
+        env, dataset = folder.name.split("-", 1)
+        rows = {r["method"]: r["delta"] for r in table1 if (r["env"], r["dataset"]) == (env, dataset)}
+        assert rows["ea_calibrated"] == pytest.approx(manifest["ea_nll_delta"]["value"])
+        assert rows["ea_nll"] == pytest.approx(manifest["ea_nll_delta_selected"]["value"])
+        named += 1
+    assert named >= 2  # hopper medium and medium-expert

@@ -1,0 +1,23 @@
+"""experiments/demo.py: which committed datasets it offers, and a clear error for any other (no compiles)."""
+
+import sys
+
+import pytest
+
+import demo
+
+
+def test_demo_offers_the_datasets_with_thresholds():
+    names = demo.demo_datasets()
+    assert "hopper-medium" in names and "hopper-medium-expert" in names
+    rows = demo.table1_rows("hopper", "medium")
+    assert {r["method"] for r in rows} >= {"dd", "static", "ea_nll", "ea_calibrated"}
+    assert demo.table1_rows("hopper", "no-such-dataset") == []
+
+
+def test_demo_rejects_an_unknown_dataset(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["demo.py", "--dataset", "walker2d-nope"])
+    with pytest.raises(SystemExit):
+        demo.main()
+    err = capsys.readouterr().err
+    assert "walker2d-nope" in err and "hopper-medium" in err
