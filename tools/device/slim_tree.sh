@@ -5,11 +5,15 @@
 # `slim_tree.sh on` takes them out of the working tree but keeps every manifest.json (prepare.sh reads them;
 # without them session 43's first dataset runs failed) (git sparse-checkout; git still tracks them,
 # nothing is deleted from history); `slim_tree.sh off` puts them back. Run `off` before the tests.
-# Usage: bash tools/device/slim_tree.sh on [PATH ...]|off|size   (PATHs under the models folder to keep)
+# LEAN=1 with `on` also leaves out docs/ and jaxplan/assets/policies/ (5.0 MB; only the dataset and PPO
+# scripts read the policies): room for one more 5.7-MB ensemble beside two datasets' diffusers and ensembles.
+# Usage: [LEAN=1] bash tools/device/slim_tree.sh on [PATH ...]|off|size   (PATHs under the models folder to keep)
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 case "${1:-}" in
-  on) shift; git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' '/jaxplan/assets/models/*/manifest.json' "${@/#//}" ;;
+  on) shift; lean=(); [ "${LEAN:-0}" = 1 ] && lean=('!/docs/' '!/jaxplan/assets/policies/')
+      git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' ${lean[@]+"${lean[@]}"} \
+        '/jaxplan/assets/models/*/manifest.json' "${@/#//}" ;;
   off) git sparse-checkout disable ;;
   size) ;;
   *) echo "usage: $0 on [PATH ...]|off|size" >&2; exit 2 ;;
