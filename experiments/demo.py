@@ -131,17 +131,29 @@ def table1_rows(env: str, dataset: str) -> list[dict]:
         return [r for r in json.load(f) if r["env"] == env and r["dataset"] == dataset]
 
 
-def trained_table(batch: int, steps: int, name: str) -> None:
+def table1_lines(env: str, dataset: str) -> list[str]:
+    """One printed line per Table I row of the dataset: method, delta, return, saved NFE, episodes, device, commit."""
+    lines = []
+    for r in table1_rows(env, dataset):
+        delta = "" if r["delta"] is None else f"delta={r['delta']:.3g}"
+        src = r.get("source", {})
+        lines.append(f"   {r['method']:14s} {delta:12s} {r['return_mean']:6.1f} +- {r['return_se']:4.1f} "
+                     f"at {r['saved_nfe']:6.1%} saved NFE over {r['episodes']} episodes "
+                     f"({src.get('device', 'device not recorded')}, git {str(src.get('commit', '?'))[:7]})")
+    return lines
+
+
+def trained_table(batch: int, steps: int, dataset_name: str) -> None:
     """Part 2: DD vs Ensemble Action with one dataset's committed checkpoints, then its Table I rows."""
     from jaxplan.planners.build import load_models, planner_from_models
 
-    folder = os.path.join(MODELS, name)
+    folder = os.path.join(MODELS, dataset_name)
     with open(os.path.join(folder, "manifest.json")) as f:
         manifest = json.load(f)
     models = load_models(os.path.join(folder, "diffuser_dim32.msgpack"), os.path.join(folder, "ensemble_nll.msgpack"))
     calibrated = float(manifest["ea_nll_delta"]["value"])
     selected = manifest.get("ea_nll_delta_selected", {}).get("value")
-    env_name, dataset = name.split("-", 1)
+    env_name, dataset = dataset_name.split("-", 1)
     env = envs.make(env_name)
     dd_steps = manifest["files"]["diffuser_dim32.msgpack"]["steps"]
     print(f"\n== {env_name} {dataset}, {batch} episodes x {steps} steps: committed checkpoints ==")
@@ -171,15 +183,10 @@ def trained_table(batch: int, steps: int, name: str) -> None:
             f"{label:36s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
             f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:>9s}"
         )
-    rows = table1_rows(env_name, dataset)
-    if rows:
-        src = rows[0].get("source", {})
-        print(f"\n   Table I for {env_name} {dataset} (docs/results/table1.json: full episodes, "
-              f"{src.get('device', 'device not recorded')}, git {src.get('commit', '?')}):")
-        for r in rows:
-            delta = "" if r["delta"] is None else f"delta={r['delta']:.3g}"
-            print(f"   {r['method']:14s} {delta:12s} {r['return_mean']:6.1f} +- {r['return_se']:4.1f} "
-                  f"at {r['saved_nfe']:6.1%} saved NFE over {r['episodes']} episodes")
+    lines = table1_lines(env_name, dataset)
+    if lines:
+        print(f"\n   Table I for {env_name} {dataset} (docs/results/table1.json, full episodes):")
+        print("\n".join(lines))
 
 
 def main() -> None:

@@ -13,6 +13,9 @@ def test_demo_offers_the_datasets_with_thresholds():
     rows = demo.table1_rows("hopper", "medium")
     assert {r["method"] for r in rows} >= {"dd", "static", "ea_nll", "ea_calibrated"}
     assert demo.table1_rows("hopper", "no-such-dataset") == []
+    lines = demo.table1_lines("hopper", "medium")
+    assert len(lines) == len(rows) and any("ea_nll" in line and "delta=0.05" in line for line in lines)
+    assert all("episodes (" in line and "git " in line for line in lines)
 
 
 def test_demo_rejects_an_unknown_dataset(monkeypatch, capsys):
