@@ -8,6 +8,8 @@ git commit, command arguments and device, and the training steps of the models i
 more episodes wins.
 
 Usage: python experiments/make_table1.py docs/results/evaluate_*.json --out docs/results/table1.json
+  also draws Table I (ours beside the paper's, every dataset, saved NFE on each bar) into the --out
+  file's .png; --from-table docs/results/table1.json redraws it from an existing table.
   --calibrated FILE: FILE's EA rows ran at a threshold calibrated to a saved-NFE target but given
   as a number (e.g. calibrated in an earlier run); they are listed as ea_calibrated, the source
   saying so ("listed_as_calibrated_from").
@@ -110,21 +112,80 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+DATASETS = ("medium", "medium-replay", "medium-expert")
+METHOD_LABELS = {"dd": "DD", "static": "Static", "ea_mse": "EA-MSE", "ea_nll": "EA-NLL", "ea_calibrated": "EA cal."}
+
+
+def plot(rows: list[dict], path: str) -> None:
+    """Table I as a figure: per env and dataset, our return +- SE per method (solid) beside the paper's (outline)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ours = {(r["env"], r["dataset"], r["method"]): r for r in rows}
+    envs = ("hopper", "walker2d")
+    fig, axes = plt.subplots(len(envs), len(DATASETS), figsize=(15, 7.5), sharey=True)
+    x = range(len(TABLE1_METHODS))
+    for i, env in enumerate(envs):
+        for j, ds in enumerate(DATASETS):
+            ax = axes[i][j]
+            paper = [PAPER.get((env, ds, m)) for m in TABLE1_METHODS]
+            cited = [k for k, p in enumerate(paper) if p]  # the paper has no calibrated-threshold row
+            ax.bar([k + 0.2 for k in cited], [paper[k][0] for k in cited], 0.4, fill=False, edgecolor="gray",
+                   hatch="//", label="paper (V100)")
+            got = [ours.get((env, ds, m)) for m in TABLE1_METHODS]
+            have = [k for k, r in enumerate(got) if r]
+            ax.bar([k - 0.2 for k in have], [got[k]["return_mean"] for k in have], 0.4,
+                   yerr=[got[k]["return_se"] for k in have], color="tab:blue", capsize=3, label="ours")
+            for k, (r, p) in enumerate(zip(got, paper)):
+                if r:
+                    ax.text(k - 0.2, r["return_mean"] + r["return_se"] + 2, f"{100 * r['saved_nfe']:.0f}%\n{r['episodes']} ep",
+                            ha="center", fontsize=7, color="tab:blue")
+                if p and TABLE1_METHODS[k] != "dd":
+                    ax.text(k + 0.2, p[0] + 2, f"{100 * p[1]:.0f}%", ha="center", fontsize=7, color="gray")
+            if not any(got):
+                ax.text(0.5, 0.93, "no rows of ours yet", transform=ax.transAxes, ha="center", va="top", color="tab:red",
+                        bbox={"facecolor": "white", "edgecolor": "none"})
+            ax.set_xticks(list(x), [METHOD_LABELS[m] for m in TABLE1_METHODS], fontsize=8)
+            ax.set_title(f"{env} {ds}", fontsize=10)
+            ax.set_ylim(0, 125)
+            if j == 0:
+                ax.set_ylabel("normalized return")
+    axes[0][0].legend(fontsize=8, loc="upper right")
+    fig.suptitle("Table I: normalized return (bars; ours +- SE) and saved NFE (labels)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("files", nargs="+", help="evaluate.py JSON files")
+    ap.add_argument("files", nargs="*", help="evaluate.py JSON files")
     ap.add_argument("--calibrated", nargs="*", default=[], metavar="FILE",
                     help="evaluate.py files whose EA rows ran at a saved-NFE-calibrated threshold: listed as ea_calibrated")
     ap.add_argument("--out", default="docs/results/table1.json")
+    ap.add_argument("--from-table", metavar="JSON", help="redraw the figure (and reprint the table) from this table1.json instead")
     args = ap.parse_args()
+    if bool(args.from_table) == bool(args.files or args.calibrated):
+        ap.error("give evaluate.py files or --from-table, not both or neither")
+    png = os.path.splitext(args.out)[0] + ".png"
+    if args.from_table:
+        with open(args.from_table) as f:
+            rows = json.load(f)
+        plot(rows, png)
+        print(markdown(rows))
+        print(f"drew {len(rows)} rows into {png}")
+        return
     rows = merge([r for path in args.files for r in rows_from(path)] + [r for path in args.calibrated for r in rows_from(path, True)])
     if not rows:
         raise SystemExit("no Table I rows (dd, static, ea_mse, ea_nll, ea_calibrated) in the files given")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(rows, f, indent=1)
+    plot(rows, png)
     print(markdown(rows))
-    print(f"wrote {len(rows)} rows to {args.out}")
+    print(f"wrote {len(rows)} rows to {args.out} and the figure to {png}")
 
 
 if __name__ == "__main__":

@@ -61,6 +61,9 @@ def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta
     bad.write_text("[]")
     with pytest.raises(ValueError):
         make_table1.rows_from(str(bad))
+    png = tmp_path / "table1.png"
+    make_table1.plot(rows, str(png))  # every dataset's panel, ours where rows exist
+    assert png.stat().st_size > 10_000
 
 
 def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
