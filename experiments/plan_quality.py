@@ -14,7 +14,11 @@ the ensemble on the true next state (the ensemble's own share); and the ensemble
 on plan steps against data steps (what Ensemble Action compares with delta). A return-conditioned
 plan need not follow the data, so these are diagnostics, not scores: a diffuser whose planned
 next state misses by more than the data moves in a step, and whose actions miss by several times
-the ensemble's own error, has not learnt the dynamics yet. Writes plan_quality.json and .png.
+the ensemble's own error, has not learnt the dynamics yet. Jitter: the mean |second difference|
+over the mean |first difference| along each plan, per dimension, beside the same ratio on the
+dataset's own three-step stretches from the sampled states (below 1 for a smooth path, about 1.7
+for white noise; with --env, split into the observation's position and velocity dimensions).
+Writes plan_quality.json and .png.
 """
 
 from __future__ import annotations
@@ -50,13 +54,30 @@ def simulate_next(env, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray) 
     return np.asarray(obs0), np.asarray(nxt)
 
 
+def jitter(x: np.ndarray) -> np.ndarray:
+    """Per dimension, mean |second difference| / mean |first difference| along axis 1 of x [N, T >= 3, D]."""
+    d1 = np.abs(np.diff(x, axis=1)).mean(axis=(0, 1))
+    d2 = np.abs(np.diff(x, n=2, axis=1)).mean(axis=(0, 1))
+    return d2 / np.maximum(d1, 1e-12)
+
+
+def data_stretches(dataset, rows: np.ndarray) -> np.ndarray:
+    """The dataset's states t, t+1, t+2 [M, 3, D] at those rows whose two next steps stay in t's episode."""
+    ends = dataset.episode_starts + dataset.episode_lengths  # one past each episode's last row
+    episode = np.searchsorted(dataset.episode_starts, rows, side="right") - 1
+    keep = rows[rows + 2 < ends[episode]]
+    return np.stack([dataset.observations[keep + k] for k in range(3)], axis=1)
+
+
 def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarray, target_return: float,
-            seed: int, env=None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None) -> dict:
+            seed: int, env=None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None,
+            stretches: np.ndarray | None = None) -> dict:
     """Plan one window from each s, and compare its first step and action with the data's.
 
     With ``env`` and the states' ``qpos``/``qvel`` (the dataset's infos) it also steps the simulator from
     each s with the plan's action: how far plan[1] is from where that action really leads (is the plan
     dynamically feasible?), and, as a check of the replay, how far the data's own action lands from s_{t+1}.
+    With the data's three-step ``stretches`` [M, 3, D] it also reports their jitter beside the plans'.
     """
     dcfg, ecfg = models.diffuser_config, models.ensemble_config.ensemble_config
     if dcfg.obs_dim != s.shape[-1] or ecfg.action_dim != a.shape[-1]:
@@ -80,7 +101,15 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
     next_err = np.abs(plan[:, 1] - s_next) / std  # [N, D]
     data_step = np.abs(s_next - s) / std
     plan_step = np.abs(np.diff(plan, axis=1)) / std  # [N, H-1, D]
-    row = {}
+    row = {"plan_jitter_per_dim": jitter(plan / std).tolist()}
+    if stretches is not None and len(stretches):
+        row["data_jitter_per_dim"] = jitter(stretches / std).tolist()
+    if env is not None:  # observations are qpos[1:] then qvel
+        npos = env.observation_size - env.mj_model.nv
+        for name, sl in (("positions", slice(0, npos)), ("velocities", slice(npos, None))):
+            row[f"plan_jitter_{name}"] = float(jitter(plan[..., sl] / std[sl]).mean())
+            if "data_jitter_per_dim" in row:
+                row[f"data_jitter_{name}"] = float(jitter(stretches[..., sl] / std[sl]).mean())
     if env is not None and qpos is not None and qvel is not None:
         obs0, (sim_plan, sim_data) = simulate_next(env, qpos, qvel, np.stack([a_plan, a]))
         feasibility = np.abs(plan[:, 1] - sim_plan) / std  # [N, D]
@@ -164,7 +193,7 @@ def main(argv=None) -> int:
     if not replay:
         print("no feasibility check: it needs --env and the dataset's infos/qpos and infos/qvel")
     row = measure(models, s, s_next, a, args.target_return, args.seed, env,
-                  qpos[rows] if replay else None, qvel[rows] if replay else None)
+                  qpos[rows] if replay else None, qvel[rows] if replay else None, data_stretches(dataset, rows))
     row.update(diffuser=args.diffuser, ensemble=args.ensemble)
     os.makedirs(args.out, exist_ok=True)
     plot(row, os.path.basename(os.path.dirname(os.path.abspath(args.diffuser))) or args.diffuser,
@@ -182,6 +211,10 @@ def main(argv=None) -> int:
           f"{row['u_data_quantiles']['0.5']:.3g} |")
     by_h = row["plan_step_std_per_position"]
     print(f"plan steps (stds): s_t -> plan[1] {by_h[0]:.3f}, later steps {np.mean(by_h[1:]):.3f} on average")
+    if "plan_jitter_positions" in row and "data_jitter_positions" in row:
+        print(f"jitter (mean |2nd difference| / mean |step|; ~1.7 for noise): positions, plan "
+              f"{row['plan_jitter_positions']:.2f} against the data's {row['data_jitter_positions']:.2f}; velocities, "
+              f"plan {row['plan_jitter_velocities']:.2f} against {row['data_jitter_velocities']:.2f}")
     if replay:
         print(f"feasibility (the plan's action stepped in {args.env} from each state): |plan[1] - env step| "
               f"{row['feasibility_error_std']:.3f} stds; the plan's action lands {row['plan_action_outcome_error_std']:.3f} "

@@ -384,6 +384,13 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     assert row["feasibility_error_std"] > 0 and row["plan_action_outcome_error_std"] > 0
     assert row["replay_data_action_error_std"] > 0.01  # the toy data's steps are not MuJoCo's
     assert len(row["plan_step_std_per_position"]) == 7  # H 8
+    # jitter: the plans' and the data's, per dimension, and split into hopper's 5 position and 6 velocity dims
+    assert len(row["plan_jitter_per_dim"]) == len(row["data_jitter_per_dim"]) == OBS
+    assert row["plan_jitter_positions"] == pytest.approx(float(np.mean(row["plan_jitter_per_dim"][:5])), rel=1e-5)
+    assert row["data_jitter_velocities"] == pytest.approx(float(np.mean(row["data_jitter_per_dim"][5:])), rel=1e-5)
+    noise = np.random.default_rng(0).normal(size=(64, 50, 2))
+    smooth = np.cumsum(np.cumsum(noise, axis=1), axis=1)  # integrated twice: steps dominate second differences
+    assert 1.6 < plan_quality.jitter(noise).mean() < 1.9 and plan_quality.jitter(smooth).mean() < 0.5
     assert row["plan_step_std"] == pytest.approx(float(np.mean(row["plan_step_std_per_position"])), rel=1e-5)
     s, s_next, a = ensemble_quality.sample_pairs(load_d4rl(path), 6, 0)
     std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)
