@@ -101,15 +101,14 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
     next_err = np.abs(plan[:, 1] - s_next) / std  # [N, D]
     data_step = np.abs(s_next - s) / std
     plan_step = np.abs(np.diff(plan, axis=1)) / std  # [N, H-1, D]
-    row = {"plan_jitter_per_dim": jitter(plan / std).tolist()}
+    jitters = {"plan": jitter(plan)}  # per dimension, so the std units cancel
     if stretches is not None and len(stretches):
-        row["data_jitter_per_dim"] = jitter(stretches / std).tolist()
+        jitters["data"] = jitter(stretches)
+    row = {f"{k}_jitter_per_dim": v.tolist() for k, v in jitters.items()}
     if env is not None:  # observations are qpos[1:] then qvel
         npos = env.observation_size - env.mj_model.nv
         for name, sl in (("positions", slice(0, npos)), ("velocities", slice(npos, None))):
-            row[f"plan_jitter_{name}"] = float(jitter(plan[..., sl] / std[sl]).mean())
-            if "data_jitter_per_dim" in row:
-                row[f"data_jitter_{name}"] = float(jitter(stretches[..., sl] / std[sl]).mean())
+            row.update({f"{k}_jitter_{name}": float(v[sl].mean()) for k, v in jitters.items()})
     if env is not None and qpos is not None and qvel is not None:
         obs0, (sim_plan, sim_data) = simulate_next(env, qpos, qvel, np.stack([a_plan, a]))
         feasibility = np.abs(plan[:, 1] - sim_plan) / std  # [N, D]

@@ -14,20 +14,13 @@ set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 DEADLINE=${DEADLINE:-320}; source tools/device/clock.sh  # left, stage, the wheel preflight
 RO=.data/random_obs_hopper.npy
-episode() {  # name [taskset cores] : one split episode into /tmp/ep_<name>
-  local pre=(); [ -n "${2:-}" ] && pre=(taskset -c "$2")
-  rm -rf /tmp/ep_$1  # a skipped stage must not pass on an older run's files
-  stage 80 ${pre[@]+"${pre[@]}"} python3 experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO \
-    --conv-impl auto ${EXTRA:-} --parts ea_split --out /tmp/ep_$1 > /tmp/logs/ep_$1.log 2>&1
-  echo "episode $1 rc=$? at $(( $(date +%s) - START )) s"
-  cp /tmp/ep_$1/episode_timing.json "$OUT/episode_timing_$1.json" 2>/dev/null; grep "^| ens" /tmp/ep_$1/timing.md 2>/dev/null
-}
+source tools/device/issue5_lib.sh  # episode NAME [PARTS [CAP]], PIN / EXTRA
 command -v taskset > /dev/null || echo "no taskset: the pinned stages run unpinned"
-episode default
-EXTRA=--cpu-inline episode inline
-episode core0 0
-EXTRA=--cpu-inline episode inline_core0 0
-episode core01 0,1
+episode default ea_split 80
+EXTRA=--cpu-inline episode inline ea_split 80
+PIN=0 episode core0 ea_split 80
+PIN=0 EXTRA=--cpu-inline episode inline_core0 ea_split 80
+PIN=0,1 episode core01 ea_split 80
 rm -rf /tmp/bh_core0; stage 80 taskset -c 0 python3 experiments/bench_host_step.py --random-obs $RO --conv-impl auto \
   --pieces split_decide,split_decide_cold,split_decide_after_gym,gym --out /tmp/bh_core0 > /tmp/logs/bh_core0.log 2>&1
 echo "bench core0 rc=$? at $(( $(date +%s) - START )) s"

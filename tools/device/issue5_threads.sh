@@ -30,13 +30,7 @@ bench() {  # name : the split pieces into /tmp/bh_<name>
 }
 bench default
 XLA_FLAGS=$SINGLE bench single
-episode() {  # name [parts cap] : one host episode into /tmp/ep_<name>
-  rm -rf /tmp/ep_$1  # a skipped stage must not pass on an older run's files
-  stage ${3:-90} python3 experiments/timing.py --delta ${DELTA:-0.92061} --chunk 20 --random-obs $RO --conv-impl auto \
-    ${EXTRA:-} --parts ${2:-ea_split} --out /tmp/ep_$1 > /tmp/logs/ep_$1.log 2>&1
-  echo "episode $1 rc=$? at $(( $(date +%s) - START )) s"
-  cp /tmp/ep_$1/episode_timing.json "$OUT/episode_timing_$1.json" 2>/dev/null; grep "^|" /tmp/ep_$1/timing.md 2>/dev/null
-}
+source tools/device/issue5_lib.sh  # episode NAME [PARTS [CAP]], PIN / EXTRA
 XLA_FLAGS=$SINGLE episode single
 [ "${EPISODE_DEFAULT:-1}" = 1 ] && episode default
 [ "${DD_EPISODE:-1}" = 1 ] && episode dd dd_host 150
