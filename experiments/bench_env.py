@@ -1,7 +1,7 @@
 """Benchmark: env-steps/s of the batched MJX env vs Gymnasium's CPU env in a Python loop.
 
 Usage: python experiments/bench_env.py [--env hopper] [--batch 1 64 1024 8192] [--steps 1000]
-       [--ls-iterations 8 0] [--unroll-ls] [--fixed-newton 0 8] [--repeats 2] [--no-gym] [--out DIR] [--tag NAME]
+       [--impl jax warp] [--ls-iterations 8 0] [--unroll-ls] [--fixed-newton 0 8] [--repeats 2] [--no-gym] [--out DIR] [--tag NAME]
 Writes a JSON list and a markdown table (with the device each row ran on) to --out.
 """
 
@@ -35,11 +35,12 @@ def bench_mjx(name: str, batch: int, steps: int, repeats: int = 2, **env_overrid
     compile_s, seconds, _ = envs.time_rollout(run, batch, [jax.random.PRNGKey(r + 1) for r in range(repeats)])
     best = min(seconds)
     return {
-        "env": name, "impl": "mjx", "B": batch, "steps": steps, "seconds": best, "run_seconds": seconds,
+        "env": name, "impl": "mjx" if env.config.impl == "jax" else "mjx-warp", "B": batch, "steps": steps, "seconds": best, "run_seconds": seconds,
         "steps_per_s": batch * steps / best, "compile_s": compile_s, "device": device_name(),
         "ls_iterations": int(env.mj_model.opt.ls_iterations), "solver_iterations": int(env.mj_model.opt.iterations),
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll_line_search": bool(env.config.unroll_line_search),
-        "fixed_newton_iterations": env.config.fixed_newton_iterations, "rk4_unroll": env.rk4_unroll,
+        "fixed_newton_iterations": env.config.fixed_newton_iterations,
+        "rk4_unroll": env.rk4_unroll if env.config.impl == "jax" else None,
     }
 
 
@@ -81,6 +82,8 @@ def main(argv=None) -> int:
                     help="LocomotionConfig.fixed_newton_iterations values to time (0: MJX's while_loop)")
     ap.add_argument("--rk4-unroll", type=non_negative_int, nargs="+", default=[0],
                     help="LocomotionConfig.rk4_unroll values (0: the default, 1, the rolled loop; 3 is MJX's own)")
+    ap.add_argument("--impl", nargs="+", default=["jax"], choices=envs.IMPLS,
+                    help="MJX's physics code to time: jax (XLA) and/or warp (MuJoCo Warp's kernels; needs warp-lang)")
     ap.add_argument("--no-gym", action="store_true", help="skip the Gymnasium CPU row")
     ap.add_argument("--tag", default="", help="suffix of the output file names")
     args = ap.parse_args(argv)
@@ -108,11 +111,15 @@ def main(argv=None) -> int:
                 print(rows[-1], flush=True)
             except ImportError as e:  # e.g. a GPU image without gymnasium's rendering deps
                 print(f"skipping the Gymnasium CPU row: {e}", flush=True)
-        for ls in args.ls_iterations:
-            for fixed in args.fixed_newton:
-                for rk4 in args.rk4_unroll:
+        for impl in args.impl:
+            # The XLA-only options are left at their defaults for warp (they patch MJX's XLA code).
+            jax_opts = [(f, r) for f in args.fixed_newton for r in args.rk4_unroll] if impl == "jax" else [(0, 0)]
+            for ls in args.ls_iterations:
+                for fixed, rk4 in jax_opts:
                     for b in args.batch:
-                        rows.append(bench_mjx(name, b, args.steps, args.repeats, ls_iterations=ls or None, unroll_line_search=args.unroll_ls,
+                        warp = {"naconmax": 16 * b} if impl == "warp" else {}  # Warp's contact pool: the whole batch's
+                        rows.append(bench_mjx(name, b, args.steps, args.repeats, impl=impl, **warp, ls_iterations=ls or None,
+                                              unroll_line_search=args.unroll_ls and impl == "jax",
                                               fixed_newton_iterations=fixed or None, rk4_unroll=rk4 or None))
                         print(rows[-1], flush=True)
                         write()

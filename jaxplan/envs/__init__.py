@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Callable
 
 from jaxplan.envs.hopper import Hopper
-from jaxplan.envs.locomotion import LocomotionConfig, LocomotionEnv, gymnasium_asset
+from jaxplan.envs.locomotion import IMPLS, LocomotionConfig, LocomotionEnv, gymnasium_asset
 from jaxplan.envs.rollout import (
     Policy,
     RolloutCarry,
@@ -41,6 +41,7 @@ def make(name: str, **overrides) -> LocomotionEnv:
 
 __all__ = [
     "ACTION_SIZES",
+    "IMPLS",
     "OBSERVATION_SIZES",
     "REF_MAX_SCORE",
     "REF_MIN_SCORE",

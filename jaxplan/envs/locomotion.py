@@ -71,6 +71,40 @@ class LocomotionConfig:
     # copies per physics step), 1 compiles 26-35% faster on the CPU and 32-38% on an H100 with
     # the same arithmetic (agreeing to float32 rounding) and the same H100 steps/s. None: 1.
     rk4_unroll: int | None = None
+    # The physics code behind MJX's API: "jax" (MJX's own XLA code; any JAX device) or "warp"
+    # (MuJoCo Warp's kernels, `mjx.put_model(impl="warp")`: MuJoCo's algorithms with their early
+    # exits, on a CUDA GPU or, slowly, the CPU; needs the optional warp-lang package,
+    # `pip install "jaxplan[warp]"`). The solver options above that patch MJX's XLA code
+    # (unroll_line_search, fixed_newton_iterations, rk4_unroll) do not apply to "warp".
+    impl: str = "jax"
+    # impl="warp" sizes its arrays ahead. naconmax: contacts across all the episodes of a vmapped
+    # batch (Warp's contact pool is shared, as MJX's make_data documents), required with "warp";
+    # njmax: constraint rows per episode. The planar walker's seven capsules against the floor
+    # make at most 14 contacts (4 rows each, pyramidal cone), so 16 x batch size and 128 suffice.
+    naconmax: int | None = None
+    njmax: int = 128
+
+
+IMPLS = ("jax", "warp")
+
+
+def _check_impl(name: str, config: LocomotionConfig) -> None:
+    """Reject an unknown `impl`, or "warp" without warp-lang or with options it cannot honour."""
+    if config.impl not in IMPLS:
+        raise ValueError(f"{name}: impl must be one of {IMPLS}, got {config.impl!r}")
+    if config.impl != "warp":
+        return
+    jax_only = [f for f in ("fixed_newton_iterations", "rk4_unroll") if getattr(config, f) is not None]
+    jax_only += ["unroll_line_search"] if config.unroll_line_search else []
+    if jax_only:
+        raise ValueError(f"{name}: {', '.join(jax_only)} patch MJX's XLA code and do not apply to impl='warp'")
+    if config.naconmax is None:
+        raise ValueError(f"{name}: impl='warp' needs naconmax, the contacts of a whole batch (e.g. 16 x batch size)")
+    for field in ("naconmax", "njmax"):
+        if int(getattr(config, field)) < 1:
+            raise ValueError(f"{name}: {field} must be >= 1, got {getattr(config, field)}")
+    if importlib.util.find_spec("warp") is None:
+        raise ImportError(f"{name}: impl='warp' needs the warp-lang package: pip install 'jaxplan[warp]'")
 
 
 class LocomotionEnv(Env):
@@ -87,6 +121,7 @@ class LocomotionEnv(Env):
     def __init__(self, name: str, config: LocomotionConfig):
         self.name = name
         self.config = config
+        _check_impl(name, config)
         self.mj_model = mujoco.MjModel.from_xml_path(gymnasium_asset(config.xml_file))
         for field in ("solver_iterations", "ls_iterations", "fixed_newton_iterations"):
             value = getattr(config, field)
@@ -99,7 +134,7 @@ class LocomotionEnv(Env):
         # when jax.distributed runs several (the same device on one host).
         self._device = jax.local_devices()[0]
         self._rk4_unroll = resolve_rk4_unroll(config.rk4_unroll)
-        self.sys = mjx.put_model(self.mj_model, device=self._device)
+        self.sys = mjx.put_model(self.mj_model, device=self._device, impl=config.impl)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
         self._init_qvel = jnp.zeros(self.mj_model.nv, dtype=jnp.float32)
         self._dt = float(self.mj_model.opt.timestep) * config.frame_skip
@@ -152,7 +187,7 @@ class LocomotionEnv(Env):
                 f"{self.name}: reset_to expects qpos of shape ({self.nq},) and qvel of shape "
                 f"({self.nv},), got {qpos.shape} and {qvel.shape}"
             )
-        data = mjx.make_data(self.sys, device=self._device).replace(qpos=qpos, qvel=qvel)
+        data = self._make_data().replace(qpos=qpos, qvel=qvel)
         data = mjx.forward(self.sys, data)
         zero = jnp.zeros((), jnp.float32)
         info = {
@@ -185,7 +220,7 @@ class LocomotionEnv(Env):
         finite_state = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         ok = finite_action & finite_state
         # A non-finite step never reaches the state: keep the previous physics state.
-        data = jax.tree.map(lambda new, old: jnp.where(ok, new, old), data, data0)
+        data = data.where(~ok, data0)  # MJX's merge: for impl="warp" it keeps Warp's shared contact pool
         reward = jnp.where(ok, reward, 0.0)
         x_velocity = jnp.where(ok, x_velocity, 0.0)
 
@@ -219,8 +254,16 @@ class LocomotionEnv(Env):
         )
 
     # --- helpers --------------------------------------------------------------------------
+    def _make_data(self) -> mjx.Data:
+        if self.config.impl == "warp":
+            return mjx.make_data(self.mj_model, device=self._device, impl="warp",
+                                 naconmax=int(self.config.naconmax), njmax=int(self.config.njmax))
+        return mjx.make_data(self.sys, device=self._device)
+
     def _physics(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
         data = data.replace(ctrl=action)
+        if self.config.impl == "warp":
+            return jax.lax.fori_loop(0, self.config.frame_skip, lambda _, d: mjx.step(self.sys, d), data)
         with (unrolled_line_search(self.config.unroll_line_search), fixed_newton_iterations(self.config.fixed_newton_iterations),
               rk4_unroll(self._rk4_unroll)):
             return jax.lax.fori_loop(

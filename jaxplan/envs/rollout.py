@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from mujoco import mjx
 
 from brax.envs.base import Env, State
 
@@ -58,13 +59,16 @@ def per_episode_policy(fn: Callable[[Any, jax.Array, jax.Array], jax.Array]) -> 
 
 
 def _tree_where(pred: jax.Array, a, b):
-    """Per-episode select between two batch-leading pytrees."""
+    """Per-episode select between two batch-leading pytrees; MJX's `Data.where` for physics states
+    (for impl="warp" it leaves Warp's contact pool, shared by the batch, as `a` has it)."""
 
-    def sel(x, y):
-        p = pred.reshape(pred.shape + (1,) * (x.ndim - pred.ndim))
-        return jnp.where(p, x, y)
+    def one(p, x, y):  # one episode
+        if isinstance(x, mjx.Data):
+            return y.where(p, x)
+        return jax.tree.map(lambda u, v: jnp.where(p, u, v), x, y)
 
-    return jax.tree.map(sel, a, b)
+    is_data = lambda x: isinstance(x, mjx.Data)
+    return jax.tree.map(lambda x, y: jax.vmap(one)(pred, x, y), a, b, is_leaf=is_data)
 
 
 class RolloutCarry(NamedTuple):
