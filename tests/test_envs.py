@@ -42,6 +42,25 @@ def test_step_returns_the_types_reset_returns(name):
         assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type), jax.tree_util.keystr(path)
 
 
+def test_impl_validation(monkeypatch):
+    """impl: "jax" by default; "warp" needs naconmax, takes no XLA-only option, and names warp-lang when missing."""
+    assert envs.make("hopper").config.impl == "jax" and envs.IMPLS == ("jax", "warp")
+    with pytest.raises(ValueError, match=r"impl must be one of \('jax', 'warp'\)"):
+        envs.make("hopper", impl="cuda")
+    with pytest.raises(ValueError, match="needs naconmax"):
+        envs.make("hopper", impl="warp")
+    with pytest.raises(ValueError, match="unroll_line_search.*do not apply"):
+        envs.make("walker2d", impl="warp", naconmax=16, unroll_line_search=True)
+    with pytest.raises(ValueError, match="njmax must be >= 1"):
+        envs.make("hopper", impl="warp", naconmax=16, njmax=0)
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "warp" else real(name, *a))
+    with pytest.raises(ImportError, match=r"jaxplan\[warp\]"):
+        envs.make("hopper", impl="warp", naconmax=16)
+
+
 def test_solver_caps_override_and_validation():
     env = envs.make("hopper", solver_iterations=12, ls_iterations=None)
     assert env.mj_model.opt.iterations == 12 and env.mj_model.opt.ls_iterations == 50
