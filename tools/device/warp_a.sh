@@ -8,7 +8,7 @@ set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" runs/warp
 cp .wA/* runs/warp/ && echo "stashed: $(ls runs/warp | tr '\n' ' ')"
 DEADLINE=${DEADLINE:-400}; source tools/device/clock.sh
-for e in hopper walker2d; do
+for e in ${ENVS:-hopper walker2d}; do
   stage 200 python3 experiments/bench_env.py --no-gym --env $e --batch 8192 --steps 100 --unroll-ls \
     --out "$OUT" --tag jax_${e}_b8192 > /tmp/logs/jax_$e.log 2>&1
   echo "$e rc=$?"; tail -n 2 /tmp/logs/jax_$e.log | grep -v -i warp
