@@ -92,6 +92,16 @@ def test_bad_arguments():
     run = envs.make_rollout(env, pol, 2)
     with pytest.raises(ValueError, match="batch_size"):
         run(jax.random.PRNGKey(0), 0)
+    # An impl="warp" env's contact pool is shared by the batch: tiling episodes (repeats) is refused before any tracing.
+    import dataclasses
+
+    from toy_env import PointMass
+
+    toy = PointMass(episode_length=5)
+    toy.config = dataclasses.replace(env.config, impl="warp")
+    warp_run = envs.make_rollout(toy, envs.per_episode_policy(lambda p, o, k: jnp.zeros(2)), 2)
+    with pytest.raises(ValueError, match="impl='warp'.*repeats"):
+        warp_run(jax.random.PRNGKey(0), 4, repeats=2)
 
 
 def _shard_run(devices) -> dict:

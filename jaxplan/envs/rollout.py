@@ -301,6 +301,10 @@ def make_rollout(
             raise ValueError("repeats > 1 draws its own initial states: leave init_state out")
         n = len(devices)
         padded = -(-batch_size // n) * n
+        if getattr(getattr(env, "config", None), "impl", "jax") == "warp" and (repeats > 1 or padded > batch_size):
+            # Tiling or padding copies episodes leaf by leaf, which would also copy Warp's contact pool (shared
+            # by the batch, sized by naconmax): not supported.
+            raise ValueError("impl='warp' envs take neither repeats > 1 nor a batch that the devices do not divide")
         reset_key, run_key = jax.random.split(rng)
         unique = batch_size // repeats
         tile = lambda x: jnp.tile(x, (repeats,) + (1,) * (x.ndim - 1)) if repeats > 1 else x
