@@ -262,13 +262,12 @@ class LocomotionEnv(Env):
 
     def _physics(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
         data = data.replace(ctrl=action)
-        if self.config.impl == "warp":
-            return jax.lax.fori_loop(0, self.config.frame_skip, lambda _, d: mjx.step(self.sys, d), data)
+        run = lambda: jax.lax.fori_loop(0, self.config.frame_skip, lambda _, d: mjx.step(self.sys, d), data)
+        if self.config.impl == "warp":  # the patches below rewrite MJX's XLA code only
+            return run()
         with (unrolled_line_search(self.config.unroll_line_search), fixed_newton_iterations(self.config.fixed_newton_iterations),
               rk4_unroll(self._rk4_unroll)):
-            return jax.lax.fori_loop(
-                0, self.config.frame_skip, lambda _, d: mjx.step(self.sys, d), data
-            )
+            return run()
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         c = self.config.velocity_clip

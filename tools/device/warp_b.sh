@@ -1,6 +1,6 @@
 #!/bin/bash
 # Issue 2, MuJoCo Warp (session 48), call B: rebuild warp-lang from call A's stash (runs/warp) and .wB, check
-# jaxplan's impl="warp" env against MuJoCo C on this GPU, then time it (bench_env.py --impl warp).
+# jaxplan's impl="warp" env against Gymnasium v4 (MuJoCo C) on this GPU, then time it (bench_env.py --impl warp).
 # Carry .whl and .wB, on the machine call A left warm.
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
