@@ -5,7 +5,8 @@ Each row is {"env", "dataset", "method", "return_mean", "return_se", "saved_nfe"
 git commit, command arguments and device, and the training steps of the models it evaluated
 (read from the manifest beside the checkpoint, where there is one). Methods outside Table I
 (e.g. `dt`) are left out. When two files hold the same (env, dataset, method), the one with
-more episodes wins.
+more episodes wins; on a tie, the NLL ensemble's grid (DD, Static and the calibrated row also act
+with an ensemble's mean action, so a dataset's MSE and NLL grids differ in them too).
 
 Usage: python experiments/make_table1.py docs/results/evaluate_*.json --out docs/results/table1.json
   also draws Table I (ours beside the paper's, every dataset, saved NFE on each bar) into the --out
@@ -78,6 +79,7 @@ def rows_from(path: str, as_calibrated: bool = False) -> list[dict]:
             "sample_dtype": args.get("sample_dtype", "float32"),  # --sample-dtype bfloat16 changes the plans a little
             "source": {
                 "file": path, "commit": meta.get("commit"), "device": meta.get("device"), "seed": r.get("seed"),
+                "ensemble_head": meta.get("ensemble_head"),
                 "args": args, "calibration": r.get("calibration"),
                 "diffuser_training": training_steps(args.get("diffuser")),
                 "ensemble_training": training_steps(ens) if r["method"] != "dd" else None,
@@ -88,11 +90,15 @@ def rows_from(path: str, as_calibrated: bool = False) -> list[dict]:
 
 
 def merge(rows: list[dict]) -> list[dict]:
-    """One row per (env, dataset, method): the one with most episodes; sorted for reading."""
+    """One row per (env, dataset, method): the one with most episodes, on a tie the NLL grid's; sorted for reading."""
     best: dict[tuple, dict] = {}
+
+    def rank(r: dict) -> tuple:
+        return r["episodes"], r["source"].get("ensemble_head") == "nll"
+
     for r in rows:
         key = (r["env"], r["dataset"], r["method"])
-        if key not in best or r["episodes"] > best[key]["episodes"]:
+        if key not in best or rank(r) > rank(best[key]):
             best[key] = r
     order = {m: i for i, m in enumerate(TABLE1_METHODS)}
     return sorted(best.values(), key=lambda r: (r["env"], r["dataset"] or "", order[r["method"]]))

@@ -50,4 +50,4 @@ def test_manifest_thresholds_are_table1s():
         assert rows["ea_calibrated"] == pytest.approx(manifest["ea_nll_delta"]["value"])
         assert rows["ea_nll"] == pytest.approx(manifest["ea_nll_delta_selected"]["value"])
         named += 1
-    assert named >= 2  # hopper medium and medium-expert
+    assert named == 6  # every dataset has Table I rows and thresholds (session 49)

@@ -66,6 +66,23 @@ def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta
     assert png.stat().st_size > 10_000
 
 
+def test_table1_ties_go_to_the_nll_grid_whatever_the_order(tmp_path):
+    import json
+    import make_table1
+    paths = {}
+    for head, ret in (("mse", 20.0), ("nll", 10.0)):
+        rows = [_row(m, 50, ret) for m in ("dd", "static", f"ea_{head}", "ea_calibrated")]
+        paths[head] = _evaluate_file(tmp_path, f"{head}.json", rows)
+        data = json.loads(open(paths[head]).read())
+        data["meta"]["ensemble_head"] = head
+        open(paths[head], "w").write(json.dumps(data))
+    for order in (("mse", "nll"), ("nll", "mse")):
+        rows = {r["method"]: r for r in make_table1.merge([r for h in order for r in make_table1.rows_from(paths[h])])}
+        assert {m: r["source"]["ensemble_head"] for m, r in rows.items()} == {
+            "dd": "nll", "static": "nll", "ea_mse": "mse", "ea_nll": "nll", "ea_calibrated": "nll"}
+        assert rows["dd"]["return_mean"] == 10.0 and rows["ea_mse"]["return_mean"] == 20.0
+
+
 def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
     import re
 
