@@ -80,6 +80,14 @@ def choose(deltas: np.ndarray, val: list[dict], tolerance: float, target_saved: 
     return ea, cal
 
 
+def calibration_rule(val_row: dict, target_saved: float) -> dict:
+    """ea_calibrated's selection record: the rule, and whether its validation saved NFE reached the target."""
+    if val_row["saved_nfe"] >= target_saved:
+        return {"rule": f"smallest grid delta with validation saved NFE >= {target_saved}", "target_reached": True}
+    return {"rule": f"no grid delta reached validation saved NFE >= {target_saved}: the largest grid delta",
+            "target_reached": False}
+
+
 def plot(deltas: np.ndarray, val: list[dict], rep: list[dict], chosen: dict, path: str, title: str) -> None:
     """Return and saved NFE against delta, validation and reported episodes; Static drawn at the right edge."""
     import matplotlib
@@ -159,10 +167,10 @@ def main(argv=None) -> int:
               "wall_seconds_whole_grid_incl_compile": wall}
     rows = []
     for method, i in picks.items():
-        rule = {"ea_calibrated": f"smallest grid delta with validation saved NFE >= {args.target_saved}",
-                f"ea_{head}": f"largest grid delta with validation return within {args.tolerance} of DD's"}.get(method)
+        calibration = {"ea_calibrated": calibration_rule(val[i], args.target_saved),
+                       f"ea_{head}": {"rule": f"largest grid delta with validation return within {args.tolerance} of DD's"}}
         rows.append({**common, "method": method, "delta": None if method == "static" else float(deltas[i]), **rep[i],
-                     "validation": val[i], "calibration": None if rule is None else {"rule": rule}})
+                     "validation": val[i], "calibration": calibration.get(method)})
     grid_rows = [{"delta": None if not np.isfinite(d) else float(d), "validation": val[i], "reported": rep[i]}
                  for i, d in enumerate(deltas)]
     os.makedirs(args.out, exist_ok=True)

@@ -133,6 +133,7 @@ def plot(rows: list[dict], path: str) -> None:
     envs = ("hopper", "walker2d")
     fig, axes = plt.subplots(len(envs), len(DATASETS), figsize=(15, 7.5), sharey=True)
     x = range(len(TABLE1_METHODS))
+    low = min([0.0] + [r["return_mean"] - r["return_se"] - 3 for r in rows])  # room for returns below zero
     for i, env in enumerate(envs):
         for j, ds in enumerate(DATASETS):
             ax = axes[i][j]
@@ -155,7 +156,7 @@ def plot(rows: list[dict], path: str) -> None:
                         bbox={"facecolor": "white", "edgecolor": "none"})
             ax.set_xticks(list(x), [METHOD_LABELS[m] for m in TABLE1_METHODS], fontsize=8)
             ax.set_title(f"{env} {ds}", fontsize=10)
-            ax.set_ylim(0, 125)
+            ax.set_ylim(low, 125)
             if j == 0:
                 ax.set_ylabel("normalized return")
     axes[0][0].legend(fontsize=8, loc="upper right")

@@ -265,3 +265,6 @@ def test_evaluate_grid_chooses_on_validation_episodes_only():
     assert evaluate_grid.choose(deltas, val, tolerance=5.0, target_saved=0.85) == (2, 3)
     assert evaluate_grid.choose(deltas, val, tolerance=25.0, target_saved=0.95) == (3, 3)  # no value reaches 95%: the largest
     assert evaluate_grid.choose(deltas, val, tolerance=0.0, target_saved=0.3)[0] == 1  # none within 0: the smallest threshold
+    hit, miss = evaluate_grid.calibration_rule(val[3], 0.85), evaluate_grid.calibration_rule(val[3], 0.95)
+    assert hit == {"rule": "smallest grid delta with validation saved NFE >= 0.85", "target_reached": True}
+    assert miss["target_reached"] is False and "no grid delta reached" in miss["rule"]  # the fallback says so
