@@ -165,10 +165,10 @@ def main(argv=None) -> int:
     picks = {"dd": 0, "static": len(deltas) - 1, f"ea_{head}": ea, "ea_calibrated": cal}
     common = {"env": args.env, "dataset": args.dataset_name, "seed": args.seed, "validation_episodes": v,
               "wall_seconds_whole_grid_incl_compile": wall}
+    calibration = {"ea_calibrated": calibration_rule(val[cal], args.target_saved),
+                   f"ea_{head}": {"rule": f"largest grid delta with validation return within {args.tolerance} of DD's"}}
     rows = []
     for method, i in picks.items():
-        calibration = {"ea_calibrated": calibration_rule(val[i], args.target_saved),
-                       f"ea_{head}": {"rule": f"largest grid delta with validation return within {args.tolerance} of DD's"}}
         rows.append({**common, "method": method, "delta": None if method == "static" else float(deltas[i]), **rep[i],
                      "validation": val[i], "calibration": calibration.get(method)})
     grid_rows = [{"delta": None if not np.isfinite(d) else float(d), "validation": val[i], "reported": rep[i]}

@@ -27,10 +27,11 @@ def test_flags_not_in_the_config_are_ignored_and_bad_values_error():
         config_from_args(DiffuserTrainConfig, _parse(["--tiny", "--steps", "0"]), TINY)  # steps must be >= 1
 
 
-def _evaluate_file(tmp_path, name, rows, device="cpu", **args):
+def _evaluate_file(tmp_path, name, rows, device="cpu", head=None, **args):
     import json
     path = tmp_path / name
-    meta = {"commit": "abc", "device": device, "args": {"dataset_name": "medium-expert", "diffuser": None, **args}}
+    meta = {"commit": "abc", "device": device, "args": {"dataset_name": "medium-expert", "diffuser": None, **args},
+            **({"ensemble_head": head} if head else {})}
     path.write_text(json.dumps({"meta": meta, "rows": rows}))
     return str(path)
 
@@ -67,15 +68,11 @@ def test_table1_keeps_table_methods_prefers_more_episodes_and_marks_static_delta
 
 
 def test_table1_ties_go_to_the_nll_grid_whatever_the_order(tmp_path):
-    import json
     import make_table1
     paths = {}
     for head, ret in (("mse", 20.0), ("nll", 10.0)):
         rows = [_row(m, 50, ret) for m in ("dd", "static", f"ea_{head}", "ea_calibrated")]
-        paths[head] = _evaluate_file(tmp_path, f"{head}.json", rows)
-        data = json.loads(open(paths[head]).read())
-        data["meta"]["ensemble_head"] = head
-        open(paths[head], "w").write(json.dumps(data))
+        paths[head] = _evaluate_file(tmp_path, f"{head}.json", rows, head=head)
     for order in (("mse", "nll"), ("nll", "mse")):
         rows = {r["method"]: r for r in make_table1.merge([r for h in order for r in make_table1.rows_from(paths[h])])}
         assert {m: r["source"]["ensemble_head"] for m, r in rows.items()} == {

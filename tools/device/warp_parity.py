@@ -23,9 +23,9 @@ def main(name: str, b: int, t: int, out: str | None = None) -> dict:
     """Max-abs observation and reward error of the warp env against Gymnasium over B episodes."""
     env = envs.make(name, impl="warp", naconmax=16 * b)
     rng = np.random.default_rng(0)
-    m = env.mj_model
-    qpos0 = m.qpos0 + rng.uniform(-5e-3, 5e-3, (b, m.nq))
-    qvel0 = rng.uniform(-5e-3, 5e-3, (b, m.nv))
+    m, noise = env.mj_model, env.config.reset_noise_scale
+    qpos0 = m.qpos0 + rng.uniform(-noise, noise, (b, m.nq))
+    qvel0 = rng.uniform(-noise, noise, (b, m.nv))
     acts = rng.uniform(-1, 1, (t, b, m.nu)).astype(np.float32)
 
     @jax.jit
