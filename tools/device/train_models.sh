@@ -1,7 +1,10 @@
 #!/bin/bash
 # One device call that trains several models side by side on the one GPU, each cut to DEADLINE:
-#   DDS="env:hdf5:init ..."   Decision Diffusers (U-Net dim DIM, default 32: the <16 MiB export), all at
-#                             once; init is an export to continue (--init-from) or 'none' (from scratch).
+#   DDS="env:hdf5:init[:dim[:tag]] ..."   Decision Diffusers (U-Net dim `dim`, else DIM, default 32: the
+#                             <16 MiB export), all at once; init is an export to continue (--init-from) or
+#                             'none' (from scratch); a tag names the run dd_<dataset>_<tag> (two runs on one
+#                             dataset). An export over 16 MiB (dim 128: ~240 MB) stays in runs/device_models/
+#                             only, for a next call on the warm machine; $OUT gets its log.
 #   ENSEMBLES="env:head:hdf5 ..."  inverse-dynamics ensembles, one after another in one more job, ENS_SECONDS each.
 # Datasets are carried in (make them on the CPU: `bash tools/device/prepare.sh`, or
 # `python experiments/make_datasets.py --env walker2d --dataset medium-expert --steps 30000 --out .data/walker2d-medium-expert.hdf5`).
@@ -33,13 +36,14 @@ TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - 70 ))}
 echo "$n_dd diffuser(s), ensembles: ${ENSEMBLES:-none}; ${TRAIN_SECONDS} s of training each, memory fraction $FRAC"
 pids=()
 for spec in $DDS; do
-  IFS=: read -r e d init <<< "$spec"; n=$(basename "$d" .hdf5)
+  IFS=: read -r e d init dim tag <<< "$spec"; n=$(basename "$d" .hdf5)${tag:+_$tag}; dim=${dim:-${DIM:-32}}
   [ -f "$d" ] || { echo "no dataset $d"; continue; }
   INIT=(); [ "$init" != none ] && INIT=(--init-from "$init")
+  dest="$OUT"; [ "$dim" -gt 32 ] && { dest=runs/device_models; mkdir -p "$dest"; }  # too big for $OUT
   ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( TRAIN_SECONDS + 60 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
-      --workdir /tmp/dd_$n --dim ${DIM:-32} --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
-      "${INIT[@]}" --no-progress --export "$OUT/dd_$n.msgpack" > /tmp/logs/dd_$n.log 2>&1
-    echo "dd_$n rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
+      --workdir /tmp/dd_$n --dim $dim --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
+      "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" > /tmp/logs/dd_$n.log 2>&1
+    echo "dd_$n (dim $dim) rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
     cp /tmp/dd_$n/log.jsonl /tmp/logs/dd_${n}_log.jsonl 2>/dev/null ) &
   pids+=($!)
 done

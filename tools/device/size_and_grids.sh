@@ -1,0 +1,51 @@
+#!/bin/bash
+# Issue 6, the second of two back-to-back device calls (after tools/device/train_models.sh on the still-warm
+# machine, whose exports wait in runs/device_models/): Table I's grids for the datasets in GRIDS (as
+# table1_grids.sh: NAME:HEAD entries, each grid's diffuser runs/device_models/dd_NAME.msgpack when the first
+# call trained one, else the committed one) in PAR queues, and beside them one more queue that compares U-Net
+# sizes: experiments/evaluate.py (METHODS, default DD and EA-NLL at SIZE_DELTA, SIZE_EPISODES episodes, the
+# same seeds for each) for every diffuser in SIZES (paths; default the first call's dim-32 and dim-128
+# hopper-medium runs from scratch), with the committed ensemble SIZE_ENS.
+# $OUT: summary.md (every grid's and evaluation's table), results.tar (their JSON, plots and logs).
+# Env: GRIDS, PAR (grid queues), DEADLINE, SIZES, SIZE_ENV, SIZE_DATASET, SIZE_ENS, SIZE_DELTA, SIZE_EPISODES.
+set -u
+OUT=${OUT:-/tmp/out}; rm -rf /tmp/summary.md /tmp/grid /tmp/size /tmp/logs  # the first call's, already back
+mkdir -p "$OUT" /tmp/logs /tmp/grid /tmp/size
+DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the wheel preflight
+export JAX_COMPILATION_CACHE_DIR=$PWD/runs/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+A=jaxplan/assets/models
+source tools/device/grid_lib.sh  # grid ENV DS DD ENS CAP [ARGS...]
+GRIDS=${GRIDS:-hopper-medium-expert:nll hopper-medium-expert:mse}
+SIZES=${SIZES:-runs/device_models/dd_hopper-medium_dim32.msgpack runs/device_models/dd_hopper-medium_dim128.msgpack}
+SIZE_ENV=${SIZE_ENV:-hopper}; SIZE_DATASET=${SIZE_DATASET:-medium}
+SIZE_ENS=${SIZE_ENS:-$A/$SIZE_ENV-$SIZE_DATASET/ensemble_nll.msgpack}
+names=($GRIDS); PAR=${PAR:-${#names[@]}}
+export GFRAC=$(python3 -c "print(round(0.9 / ($PAR + 1), 2))")
+ls -la runs/device_models 2>/dev/null
+pids=()
+for (( q = 0; q < PAR; q++ )); do
+  ( for (( j = q; j < ${#names[@]}; j += PAR )); do
+      name=${names[$j]%%:*}; env=${name%%-*}; ds=${name#*-}; head=${names[$j]#*:}; [ "$head" = "${names[$j]}" ] && head=nll
+      dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack
+      grid "$env" "$ds" "$dd" "$A/$name/ensemble_$head.msgpack" $(( DEADLINE - 30 ))
+    done ) &
+  pids+=($!)
+done
+( for dd in $SIZES; do  # one evaluation per diffuser, one after another
+    n=$(basename "$dd" .msgpack); log=/tmp/logs/size_$n.log; t0=$(date +%s)
+    [ -f "$dd" ] && [ -f "$SIZE_ENS" ] || { echo "size $n: missing $dd or $SIZE_ENS, skipped" | tee -a /tmp/summary.md; continue; }
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$GFRAC stage $(( DEADLINE - 30 )) python3 experiments/evaluate.py --env "$SIZE_ENV" \
+      --dataset-name "$SIZE_DATASET" --diffuser "$dd" --ensemble-nll "$SIZE_ENS" --delta-nll ${SIZE_DELTA:-0.05} \
+      --methods ${METHODS:-dd ea_nll} --episodes ${SIZE_EPISODES:-20} --no-progress --out /tmp/size/$n > "$log" 2>&1
+    rc=$?
+    { echo "### size $n rc=$rc in $(( $(date +%s) - t0 )) s (ended at $(( $(date +%s) - START )) s)"
+      grep -v -i warp "$log" | tail -8; echo; } >> /tmp/summary.md
+    echo "size $n rc=$rc in $(( $(date +%s) - t0 )) s"
+  done ) &
+pids+=($!)
+wait "${pids[@]}"
+cp /tmp/summary.md "$OUT/" 2>/dev/null
+cp -r /tmp/grid /tmp/size /tmp/logs/ 2>/dev/null
+tar cf "$OUT/results.tar" -C /tmp logs
+cat /tmp/summary.md 2>/dev/null
+ls -la "$OUT"
