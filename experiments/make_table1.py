@@ -14,6 +14,9 @@ Usage: python experiments/make_table1.py docs/results/evaluate_*.json --out docs
   --calibrated FILE: FILE's EA rows ran at a threshold calibrated to a saved-NFE target but given
   as a number (e.g. calibrated in an earlier run); they are listed as ea_calibrated, the source
   saying so ("listed_as_calibrated_from").
+  --committed-as RUN=COMMITTED: a model the run read from RUN (e.g. a device call's fresh export in
+  runs/device_models/) was committed, byte for byte, as COMMITTED; its training steps come from
+  COMMITTED's manifest, and the source names both ("committed_as").
 """
 
 from __future__ import annotations
@@ -58,8 +61,32 @@ def training_steps(checkpoint: str | None) -> dict | None:
     return {k: entry[k] for k in ("steps", "paper_steps", "device") if k in entry}
 
 
-def rows_from(path: str, as_calibrated: bool = False) -> list[dict]:
-    """Table I rows of one evaluate.py file, each with its source; `as_calibrated`: its EA rows become ea_calibrated."""
+def committed_paths(pairs: list[str]) -> dict[str, str]:
+    """--committed-as's RUN=COMMITTED pairs as a dict; each COMMITTED must exist and match its manifest's sha256."""
+    import hashlib
+
+    out = {}
+    for pair in pairs:
+        run, sep, committed = pair.partition("=")
+        if not sep or not run or not committed:
+            raise ValueError(f"--committed-as wants RUN=COMMITTED, got {pair!r}")
+        want = manifest_files(os.path.dirname(committed)).get(os.path.basename(committed), {}).get("sha256")
+        if want is None:
+            raise ValueError(f"{committed}: no sha256 for it in {os.path.dirname(committed)}/manifest.json")
+        with open(committed, "rb") as f:
+            got = hashlib.sha256(f.read()).hexdigest()
+        if got != want:
+            raise ValueError(f"{committed}: sha256 {got[:12]}... is not its manifest's {want[:12]}...")
+        out[run] = committed
+    return out
+
+
+def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, str] | None = None) -> list[dict]:
+    """Table I rows of one evaluate.py file, each with its source; `as_calibrated`: its EA rows become ea_calibrated.
+
+    `committed_as` maps a model path the run read to the committed file with the same bytes (`committed_paths`).
+    """
+    committed_as = committed_as or {}
     with open(path) as f:
         data = json.load(f)
     if "meta" not in data or "rows" not in data:
@@ -70,6 +97,8 @@ def rows_from(path: str, as_calibrated: bool = False) -> list[dict]:
         if r["method"] not in TABLE1_METHODS:
             continue
         ens = args.get("ensemble_mse") if r["method"] == "ea_mse" else args.get("ensemble_nll")
+        dd_path = args.get("diffuser")
+        mapped = {k: committed_as[k] for k in (dd_path, ens) if k in committed_as}
         relabel = as_calibrated and r["method"] in ("ea_mse", "ea_nll")
         out.append({
             "env": r["env"], "dataset": r.get("dataset") or args.get("dataset_name"), "method": "ea_calibrated" if relabel else r["method"],
@@ -81,9 +110,10 @@ def rows_from(path: str, as_calibrated: bool = False) -> list[dict]:
                 "file": path, "commit": meta.get("commit"), "device": meta.get("device"), "seed": r.get("seed"),
                 "ensemble_head": meta.get("ensemble_head"),
                 "args": args, "calibration": r.get("calibration"),
-                "diffuser_training": training_steps(args.get("diffuser")),
-                "ensemble_training": training_steps(ens) if r["method"] != "dd" else None,
+                "diffuser_training": training_steps(committed_as.get(dd_path, dd_path)),
+                "ensemble_training": training_steps(committed_as.get(ens, ens)) if r["method"] != "dd" else None,
                 **({"listed_as_calibrated_from": r["method"]} if relabel else {}),
+                **({"committed_as": mapped} if mapped else {}),
             },
         })
     return out
@@ -171,6 +201,8 @@ def main() -> None:
     ap.add_argument("files", nargs="*", help="evaluate.py JSON files")
     ap.add_argument("--calibrated", nargs="*", default=[], metavar="FILE",
                     help="evaluate.py files whose EA rows ran at a saved-NFE-calibrated threshold: listed as ea_calibrated")
+    ap.add_argument("--committed-as", nargs="*", default=[], metavar="RUN=COMMITTED",
+                    help="a model path a run read, and the committed file with the same bytes (its manifest gives the training steps)")
     ap.add_argument("--out", default="docs/results/table1.json")
     ap.add_argument("--from-table", metavar="JSON", help="redraw the figure (and reprint the table) from this table1.json instead")
     args = ap.parse_args()
@@ -184,7 +216,12 @@ def main() -> None:
         print(markdown(rows))
         print(f"drew {len(rows)} rows into {png}")
         return
-    rows = merge([r for path in args.files for r in rows_from(path)] + [r for path in args.calibrated for r in rows_from(path, True)])
+    try:
+        committed = committed_paths(args.committed_as)
+    except ValueError as e:
+        ap.error(str(e))
+    rows = merge([r for path in args.files for r in rows_from(path, committed_as=committed)]
+                 + [r for path in args.calibrated for r in rows_from(path, True, committed)])
     if not rows:
         raise SystemExit("no Table I rows (dd, static, ea_mse, ea_nll, ea_calibrated) in the files given")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)

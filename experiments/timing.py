@@ -216,15 +216,15 @@ def main(argv=None) -> int:
                      fixed_newton_iterations=args.fixed_newton or None)
     dev = device_name()
     sample, scfg, ecfg, pcfg, params, u, n_params, weights = build_planner_parts(args, env)
-    if args.delta is None:
+    if args.delta is None and set(parts) != {"dt"}:  # DT alone needs no threshold (session 50 lost 57 s to this)
         ea_pol = make_planner(sample, ecfg, pcfg.replace(chunk_fractions=(1.0,)))
         t0 = time.perf_counter()
         delta, saved = calibrate_by_rollout(env, ea_pol, params, delta_grid(u, 12), args.target_saved, seed=args.seed + 7)
         print(f"calibrated delta {delta:.5g} for {args.target_saved:.0%} saved NFE ({time.perf_counter() - t0:.0f} s)", flush=True)
     else:
-        delta = args.delta
+        delta = args.delta  # None with --parts dt: no EA runs
     dd = make_planner(sample, ecfg, pcfg.replace(method="dd", chunk_fractions=(1.0,)))
-    ea = make_planner(sample, ecfg, pcfg, delta=delta)
+    ea = make_planner(sample, ecfg, pcfg, delta=delta) if delta is not None else None
     variant = {"sample_dtype": args.sample_dtype, "conv_impl": args.conv_impl}  # how the denoiser ran, in every row
     meta = {"env": args.env, "device": dev, "weights": weights, "unet_params": n_params, "delta": delta,
             "git_commit": git_commit(), "command": command_line(), "jax": jax.__version__,
@@ -336,7 +336,8 @@ def main(argv=None) -> int:
 def markdown(out: dict, meta: dict) -> str:
     """Tables of the three measurements."""
     lines = [f"{meta['env']} on {meta['device']}, {meta['weights']} weights, U-Net {meta['unet_params']:,} params "
-             f"(sampled in {meta.get('sample_dtype', 'float32')}, {meta.get('conv_impl', 'xla')} convolutions), EA delta {meta['delta']:.5g}.", ""]
+             f"(sampled in {meta.get('sample_dtype', 'float32')}, {meta.get('conv_impl', 'xla')} convolutions), "
+             + (f"EA delta {meta['delta']:.5g}." if meta["delta"] is not None else "no EA run."), ""]
     if out["table2"]:
         lines += [f"| Table II: {out['table2'][0]['steps']} steps, B = 1 | seconds | compile s | saved NFE |", "|---|---|---|---|"]
         lines += [f"| {r['method']} | {r['seconds']:.3f} | {r['compile_seconds']:.1f} | {r.get('saved_nfe', float('nan')):.3f} |" for r in out["table2"]]

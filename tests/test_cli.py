@@ -80,6 +80,29 @@ def test_table1_ties_go_to_the_nll_grid_whatever_the_order(tmp_path):
         assert rows["dd"]["return_mean"] == 10.0 and rows["ea_mse"]["return_mean"] == 20.0
 
 
+def test_table1_reads_a_device_export_s_training_steps_from_its_committed_copy(tmp_path):
+    import hashlib
+    import json
+
+    import make_table1
+    folder = tmp_path / "models" / "hopper-medium-expert"
+    folder.mkdir(parents=True)
+    (folder / "diffuser_dim32.msgpack").write_bytes(b"weights")
+    files = {"diffuser_dim32.msgpack": {"sha256": hashlib.sha256(b"weights").hexdigest(), "steps": 69200, "device": "H100"}}
+    (folder / "manifest.json").write_text(json.dumps({"files": files}))
+    make_table1.manifest_files.cache_clear()
+    run, committed = "runs/device_models/dd_hopper-medium-expert.msgpack", str(folder / "diffuser_dim32.msgpack")
+    path = _evaluate_file(tmp_path, "g.json", [_row("dd", 50, 10.0, 0.0)], diffuser=run)
+    assert make_table1.rows_from(path)[0]["source"]["diffuser_training"] is None  # no manifest beside the run's path
+    src = make_table1.rows_from(path, committed_as=make_table1.committed_paths([f"{run}={committed}"]))[0]["source"]
+    assert src["diffuser_training"] == {"steps": 69200, "device": "H100"} and src["committed_as"] == {run: committed}
+    (folder / "diffuser_dim32.msgpack").write_bytes(b"other weights")  # no longer the manifest's bytes
+    with pytest.raises(ValueError, match="sha256"):
+        make_table1.committed_paths([f"{run}={committed}"])
+    with pytest.raises(ValueError, match="RUN=COMMITTED"):
+        make_table1.committed_paths([run])
+
+
 def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
     import re
 
