@@ -2,7 +2,7 @@
 # Issue 6, the second of two back-to-back device calls (after tools/device/train_models.sh on the still-warm
 # machine, whose exports wait in runs/device_models/): Table I's grids for the datasets in GRIDS (as
 # table1_grids.sh: NAME:HEAD entries, each grid's diffuser runs/device_models/dd_NAME.msgpack when the first
-# call trained one, else the committed one) in PAR queues, and beside them one more queue that compares U-Net
+# call trained one, else .data/dd/dd_NAME.msgpack (carried), else the committed one) in PAR queues, and beside them one more queue that compares U-Net
 # sizes: experiments/evaluate.py (METHODS, default DD and EA-NLL at SIZE_DELTA, SIZE_EPISODES episodes, the
 # same seeds for each) for every diffuser in SIZES (paths; default the first call's dim-32 and dim-128
 # hopper-medium runs from scratch), with the committed ensemble SIZE_ENS.
@@ -15,18 +15,19 @@ DEADLINE=${DEADLINE:-560}; source tools/device/clock.sh  # left, stage, the whee
 export JAX_COMPILATION_CACHE_DIR=$PWD/runs/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 A=jaxplan/assets/models
 source tools/device/grid_lib.sh  # grid ENV DS DD ENS CAP [ARGS...]
-GRIDS=${GRIDS:-hopper-medium-expert:nll hopper-medium-expert:mse}
-SIZES=${SIZES:-runs/device_models/dd_hopper-medium_dim32.msgpack runs/device_models/dd_hopper-medium_dim128.msgpack}
+GRIDS=${GRIDS-hopper-medium-expert:nll hopper-medium-expert:mse}  # GRIDS= (empty): no grids
+SIZES=${SIZES-runs/device_models/dd_hopper-medium_dim32.msgpack runs/device_models/dd_hopper-medium_dim128.msgpack}  # SIZES= : none
 SIZE_ENV=${SIZE_ENV:-hopper}; SIZE_DATASET=${SIZE_DATASET:-medium}
 SIZE_ENS=${SIZE_ENS:-$A/$SIZE_ENV-$SIZE_DATASET/ensemble_nll.msgpack}
-names=($GRIDS); PAR=${PAR:-${#names[@]}}
+names=($GRIDS); PAR=${PAR:-${#names[@]}}; [ ${#names[@]} -eq 0 ] && PAR=0
 export GFRAC=$(python3 -c "print(round(0.9 / ($PAR + 1), 2))")
 ls -la runs/device_models 2>/dev/null
 pids=()
 for (( q = 0; q < PAR; q++ )); do
   ( for (( j = q; j < ${#names[@]}; j += PAR )); do
       name=${names[$j]%%:*}; env=${name%%-*}; ds=${name#*-}; head=${names[$j]#*:}; [ "$head" = "${names[$j]}" ] && head=nll
-      dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack
+      dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack  # carried
+      [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack
       grid "$env" "$ds" "$dd" "$A/$name/ensemble_$head.msgpack" $(( DEADLINE - 30 ))
     done ) &
   pids+=($!)
