@@ -207,6 +207,24 @@ def test_diffuser_checkpoint_round_trip_is_bit_exact(dd_run, tmp_path):
     assert leaves_equal(dataclasses.asdict(normalizer2), dataclasses.asdict(normalizer))
 
 
+def test_bfloat16_export_halves_the_file_and_loads_as_float32(dd_run, tmp_path):
+    workdir, _ = dd_run
+    full, half = str(tmp_path / "f32.msgpack"), str(tmp_path / "bf16.msgpack")
+    export_diffuser(workdir, full)
+    assert export_diffuser(workdir, half, param_dtype="bfloat16") == os.path.getsize(half)
+    config, params, _ = load_diffuser(full)
+    param_bytes = sum(x.nbytes for x in jax.tree.leaves(params))  # float32; the normalizer and meta stay as they were
+    assert os.path.getsize(full) - os.path.getsize(half) >= 0.45 * param_bytes
+    config2, rounded, _ = load_diffuser(half)
+    assert config2 == config
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(rounded)):
+        assert b.dtype == jnp.float32 and b.shape == a.shape
+        assert jnp.allclose(a, b, rtol=2.0 ** -8, atol=0.0)  # bfloat16 keeps 8 significant bits
+    assert not leaves_equal(params, rounded)  # they were rounded, not kept
+    with pytest.raises(ValueError, match="param_dtype"):
+        export_diffuser(workdir, str(tmp_path / "x.msgpack"), param_dtype="float16")
+
+
 def test_diffuser_resume_equals_uninterrupted(dd_run, dataset, tmp_path):
     _, uninterrupted = dd_run
     workdir = str(tmp_path)

@@ -188,15 +188,29 @@ class Checkpointer:
         self.manager.close()
 
 
-def export_model(path: str, meta: dict[str, Any], params: Any, normalizer: Normalizer) -> int:
+EXPORT_DTYPES = ("float32", "bfloat16")
+
+
+def export_model(path: str, meta: dict[str, Any], params: Any, normalizer: Normalizer, param_dtype: str = "float32") -> int:
     """Writes one msgpack file with meta (JSON), params and normalizer; returns its size in bytes.
 
     For shipping a trained model (EMA params only, no optimiser state); ``load_diffuser`` /
     ``load_ensemble`` accept the file in place of a workdir. With several processes, process 0 writes it.
+    ``param_dtype="bfloat16"`` stores the floating-point params rounded to bfloat16 (half the bytes: a
+    U-Net twice as wide fits the same file limit); ``read_export`` turns them back into float32.
     """
+    if param_dtype not in EXPORT_DTYPES:
+        raise ValueError(f"param_dtype {param_dtype!r}: one of {EXPORT_DTYPES}")
+    stored = jnp.bfloat16 if param_dtype == "bfloat16" else None
+
+    def leaf(x: Any) -> np.ndarray:
+        x = np.asarray(x)
+        return np.asarray(jnp.asarray(x, stored)) if stored is not None and np.issubdtype(x.dtype, np.floating) else x
+
+    meta = dict(meta, param_dtype=param_dtype) if param_dtype != "float32" else meta
     payload = {
         "meta": json.dumps(meta),
-        "params": jax.tree.map(np.asarray, params),
+        "params": jax.tree.map(leaf, params),
         "normalizer": _normalizer_arrays(normalizer),
     }
     data = flax.serialization.msgpack_serialize(payload)
@@ -213,5 +227,7 @@ def read_export(path: str) -> tuple[dict[str, Any], Any, Normalizer]:
         payload = flax.serialization.msgpack_restore(f.read())
     meta = json.loads(payload["meta"])
     params = jax.tree.map(jnp.asarray, payload["params"])
+    if meta.get("param_dtype", "float32") != "float32":  # stored rounded (export_model's param_dtype): compute in float32
+        params = jax.tree.map(lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x, params)
     normalizer = normalizer_from_dict({"kind": meta["normalizer_kind"], **payload["normalizer"]})
     return meta, params, normalizer

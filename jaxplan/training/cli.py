@@ -25,6 +25,8 @@ def training_parser(
     p.add_argument("--workdir", required=True, help="checkpoints and log.jsonl; resumed if it holds a checkpoint")
     p.add_argument("--tiny", action="store_true", help="tiny CPU config: " + json.dumps(tiny))
     p.add_argument("--export", help="also write the (EMA) params + normalizer + config to this one file")
+    p.add_argument("--export-dtype", choices=("float32", "bfloat16"), default="float32",
+                   help="dtype the export stores the params in (bfloat16: half the bytes; loaded back as float32)")
     p.add_argument("--no-progress", action="store_true")
     for name, typ in overrides:
         p.add_argument(f"--{name}", type=typ)
@@ -72,4 +74,5 @@ def run_training(config: Any, args: argparse.Namespace, train_fn: Callable, expo
     state = train_fn(config, dataset, args.workdir, progress=not args.no_progress, **kw)
     say(json.dumps({"workdir": args.workdir, "step": int(state.step)}))
     if args.export:
-        say(json.dumps({"export": args.export, "bytes": export_fn(args.workdir, args.export)}))
+        size = export_fn(args.workdir, args.export, param_dtype=args.export_dtype)
+        say(json.dumps({"export": args.export, "bytes": size, "param_dtype": args.export_dtype}))

@@ -175,7 +175,7 @@ def load_diffuser(path: str, step: Optional[int] = None) -> tuple[DiffuserTrainC
     return load_model(path, "diffuser", diffuser_config_from_dict, init_diffuser_state, step)
 
 
-def export_diffuser(workdir: str, path: str, step: Optional[int] = None) -> int:
-    """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes."""
+def export_diffuser(workdir: str, path: str, step: Optional[int] = None, param_dtype: str = "float32") -> int:
+    """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes (about half with ``param_dtype="bfloat16"``)."""
     _, params, normalizer = load_diffuser(workdir, step)
-    return export_model(path, read_meta(workdir, step), params, normalizer)
+    return export_model(path, read_meta(workdir, step), params, normalizer, param_dtype)

@@ -294,7 +294,7 @@ def load_dt(path: str, step: Optional[int] = None) -> tuple[DTTrainConfig, Any, 
     return load_model(path, "dt", dt_config_from_dict, init_dt_state, step)
 
 
-def export_dt(workdir: str, path: str, step: Optional[int] = None) -> int:
-    """Writes a workdir's params, normalizer and config to one file; returns its bytes."""
+def export_dt(workdir: str, path: str, step: Optional[int] = None, param_dtype: str = "float32") -> int:
+    """Writes a workdir's params, normalizer and config to one file; returns its bytes (about half with ``param_dtype="bfloat16"``)."""
     _, params, normalizer = load_dt(workdir, step)
-    return export_model(path, read_meta(workdir, step), params, normalizer)
+    return export_model(path, read_meta(workdir, step), params, normalizer, param_dtype)

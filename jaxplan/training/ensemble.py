@@ -165,7 +165,7 @@ def load_ensemble(path: str, step: Optional[int] = None) -> tuple[EnsembleTrainC
     return load_model(path, "ensemble", ensemble_config_from_dict, init_ensemble_state, step)
 
 
-def export_ensemble(workdir: str, path: str, step: Optional[int] = None) -> int:
-    """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes."""
+def export_ensemble(workdir: str, path: str, step: Optional[int] = None, param_dtype: str = "float32") -> int:
+    """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes (about half with ``param_dtype="bfloat16"``)."""
     _, params, normalizer = load_ensemble(workdir, step)
-    return export_model(path, read_meta(workdir, step), params, normalizer)
+    return export_model(path, read_meta(workdir, step), params, normalizer, param_dtype)

@@ -15,6 +15,7 @@
 # runs/device_models/ (git-ignored), which a next call on the still-warm machine can read.
 # Datasets: `python tools/device/pack_datasets.py .data/*.hdf5 --out-dir .data/packed` packs all six
 # into ~24 MiB (gzip, no infos or next_observations).
+# EXPORT_DTYPE=bfloat16: exports store the params in bfloat16 (half the bytes; a dim-40 U-Net then fits $OUT).
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
 # DTYPE: the diffusers' compute dtype (default float32; bfloat16 trained the paper-size U-Net 2.3x faster
 # at batch 32 on the H100 in session 13 with the loss within 2% after 80 steps, docs/benchmarks.md).
@@ -39,10 +40,11 @@ for spec in $DDS; do
   IFS=: read -r e d init dim tag <<< "$spec"; n=$(basename "$d" .hdf5)${tag:+_$tag}; dim=${dim:-${DIM:-32}}
   [ -f "$d" ] || { echo "no dataset $d"; continue; }
   INIT=(); [ "$init" != none ] && INIT=(--init-from "$init")
-  dest="$OUT"; [ "$dim" -gt 32 ] && { dest=runs/device_models; mkdir -p "$dest"; }  # too big for $OUT
+  cap=32; [ "${EXPORT_DTYPE:-float32}" = bfloat16 ] && cap=40  # widest U-Net whose export fits 16 MiB
+  dest="$OUT"; [ "$dim" -gt $cap ] && { dest=runs/device_models; mkdir -p "$dest"; }  # too big for $OUT
   ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( TRAIN_SECONDS + 60 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
       --workdir /tmp/dd_$n --dim $dim --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
-      "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" > /tmp/logs/dd_$n.log 2>&1
+      "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} > /tmp/logs/dd_$n.log 2>&1
     echo "dd_$n (dim $dim) rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
     cp /tmp/dd_$n/log.jsonl /tmp/logs/dd_${n}_log.jsonl 2>/dev/null ) &
   pids+=($!)
@@ -54,7 +56,7 @@ done
     t=$(( ${ENS_SECONDS:-60} )); [ $(( $(left) - 40 )) -lt $t ] && t=$(( $(left) - 40 ))
     [ $t -lt 10 ] && { echo "$n skipped (no time)"; continue; }
     XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( t + 60 )) python3 experiments/train_ensemble.py --dataset "$d" --env "$e" \
-      --head "$h" --max-seconds $t --workdir /tmp/$n --no-progress --export "/tmp/ens_out/$n.msgpack" > /tmp/logs/$n.log 2>&1
+      --head "$h" --max-seconds $t --workdir /tmp/$n --no-progress --export "/tmp/ens_out/$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} > /tmp/logs/$n.log 2>&1
     echo "$n rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/$n.log | tail -2; cp /tmp/$n/log.jsonl /tmp/logs/$n.jsonl 2>/dev/null
   done
 ) &
