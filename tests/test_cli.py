@@ -288,3 +288,31 @@ def test_evaluate_grid_chooses_on_validation_episodes_only():
     hit, miss = evaluate_grid.calibration_rule(val[3], 0.85), evaluate_grid.calibration_rule(val[3], 0.95)
     assert hit == {"rule": "smallest grid delta with validation saved NFE >= 0.85", "target_reached": True}
     assert miss["target_reached"] is False and "no grid delta reached" in miss["rule"]  # the fallback says so
+
+
+def test_plot_training_reads_logs_smooths_and_draws(tmp_path, capsys):
+    import json
+
+    import numpy as np
+    import plot_training
+    assert np.allclose(plot_training.smooth(np.array([1.0, 3.0, 5.0, 7.0]), 2), [1.0, 2.0, 4.0, 6.0])
+    logs = []
+    for name, n, loss in (("a", 5, 1.0), ("b", 3, 2.0)):
+        run = tmp_path / name
+        run.mkdir()
+        lines = [{"config": {}}] + [{"step": 100 * (i + 1), "loss": loss / (i + 1), "seconds": 2.0} for i in range(n)]
+        (run / "log.jsonl").write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+        logs.append(str(run))  # a workdir: its log.jsonl is read
+    c = plot_training.read_curve(logs[0])
+    assert c["step"].tolist() == [100, 200, 300, 400, 500] and c["seconds"][-1] == 10.0  # config line skipped
+    out = tmp_path / "loss.png"
+    assert plot_training.main(logs + ["--window", "1", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "loss at step 300" in table and "| a | 500 | 10.0 | 0.2000 | 0.3333 |" in table
+    assert out.stat().st_size > 10_000
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text('{"config": {}}\n')
+    with pytest.raises(SystemExit):
+        plot_training.main([str(empty)])
+    with pytest.raises(SystemExit):
+        plot_training.main(logs + ["--labels", "only one"])
