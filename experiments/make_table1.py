@@ -98,7 +98,8 @@ def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, st
             continue
         ens = args.get("ensemble_mse") if r["method"] == "ea_mse" else args.get("ensemble_nll")
         dd_path = args.get("diffuser")
-        mapped = {k: committed_as[k] for k in (dd_path, ens) if k in committed_as}
+        read = (dd_path,) if r["method"] == "dd" else (dd_path, ens)  # the models this row's planner read
+        mapped = {k: committed_as[k] for k in read if k in committed_as}
         relabel = as_calibrated and r["method"] in ("ea_mse", "ea_nll")
         out.append({
             "env": r["env"], "dataset": r.get("dataset") or args.get("dataset_name"), "method": "ea_calibrated" if relabel else r["method"],

@@ -88,14 +88,20 @@ def test_table1_reads_a_device_export_s_training_steps_from_its_committed_copy(t
     folder = tmp_path / "models" / "hopper-medium-expert"
     folder.mkdir(parents=True)
     (folder / "diffuser_dim32.msgpack").write_bytes(b"weights")
-    files = {"diffuser_dim32.msgpack": {"sha256": hashlib.sha256(b"weights").hexdigest(), "steps": 69200, "device": "H100"}}
+    (folder / "ensemble_nll.msgpack").write_bytes(b"ensemble")
+    files = {"diffuser_dim32.msgpack": {"sha256": hashlib.sha256(b"weights").hexdigest(), "steps": 69200, "device": "H100"},
+             "ensemble_nll.msgpack": {"sha256": hashlib.sha256(b"ensemble").hexdigest(), "steps": 9000}}
     (folder / "manifest.json").write_text(json.dumps({"files": files}))
     make_table1.manifest_files.cache_clear()
     run, committed = "runs/device_models/dd_hopper-medium-expert.msgpack", str(folder / "diffuser_dim32.msgpack")
-    path = _evaluate_file(tmp_path, "g.json", [_row("dd", 50, 10.0, 0.0)], diffuser=run)
+    ens_run, ens = "runs/device_models/ens_nll.msgpack", str(folder / "ensemble_nll.msgpack")
+    path = _evaluate_file(tmp_path, "g.json", [_row("dd", 50, 10.0, 0.0), _row("ea_nll", 50, 12.0, 0.1)],
+                          diffuser=run, ensemble_nll=ens_run)
     assert make_table1.rows_from(path)[0]["source"]["diffuser_training"] is None  # no manifest beside the run's path
-    src = make_table1.rows_from(path, committed_as=make_table1.committed_paths([f"{run}={committed}"]))[0]["source"]
-    assert src["diffuser_training"] == {"steps": 69200, "device": "H100"} and src["committed_as"] == {run: committed}
+    dd, ea = (r["source"] for r in make_table1.rows_from(path, committed_as=make_table1.committed_paths(
+        [f"{run}={committed}", f"{ens_run}={ens}"])))
+    assert dd["diffuser_training"] == {"steps": 69200, "device": "H100"} and dd["committed_as"] == {run: committed}  # DD read no ensemble
+    assert ea["committed_as"] == {run: committed, ens_run: ens} and ea["ensemble_training"] == {"steps": 9000}
     (folder / "diffuser_dim32.msgpack").write_bytes(b"other weights")  # no longer the manifest's bytes
     with pytest.raises(ValueError, match="sha256"):
         make_table1.committed_paths([f"{run}={committed}"])
