@@ -1,17 +1,23 @@
 """Ensemble-size ablation (the paper's M = 1..5 table): return and saved NFE per ensemble size.
 
 Members of a deep ensemble are trained independently (different initialisations, same data),
-so the M = m ensemble is the first m members of the trained M = 5 one.
+so the M = m ensemble is the first m members of the trained M = 5 one; `--skip K` takes members
+K..K+m-1 instead. Which members a subset holds can move the return as much as how many (session 51),
+so `--subsets K` averages each M over K subsets of its size (all of them where there are fewer),
+every subset on the same episodes, one compile per M.
 
 Usage: python experiments/ablation_ensemble.py --env hopper --diffuser DD --ensemble E --delta 0.1 --episodes 50 --out DIR
+Several runs in one figure: python experiments/ablation_ensemble.py --plot-from A.json B.json --out fig.png
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
+from typing import Sequence
 
 import jax
 import numpy as np
@@ -22,62 +28,166 @@ from jaxplan.planners.build import LoadedModels, load_models, planner_from_model
 from jaxplan.provenance import run_meta
 
 
-def first_members(models: LoadedModels, m: int) -> LoadedModels:
-    """The ensemble made of the first m members."""
+def pick_members(models: LoadedModels, ids: Sequence[int]) -> LoadedModels:
+    """The ensemble made of the trained one's members `ids` (distinct, in range)."""
     total = models.ensemble_config.members
-    if not 1 <= m <= total:
-        raise ValueError(f"ensemble has {total} members; asked for {m}")
-    cfg = dataclasses.replace(models.ensemble_config, members=m)
-    params = models.params._replace(ensemble=jax.tree.map(lambda x: x[:m], models.params.ensemble))
+    ids = [int(i) for i in ids]
+    if not ids or len(set(ids)) != len(ids) or min(ids) < 0 or max(ids) >= total:
+        raise ValueError(f"ensemble has {total} members (0..{total - 1}); asked for members {ids}")
+    cfg = dataclasses.replace(models.ensemble_config, members=len(ids))
+    take = np.asarray(ids)
+    params = models.params._replace(ensemble=jax.tree.map(lambda x: x[take], models.params.ensemble))
     return LoadedModels(models.diffuser_config, cfg, params)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="hopper", choices=envs.names())
-    ap.add_argument("--diffuser", required=True)
-    ap.add_argument("--ensemble", required=True)
-    ap.add_argument("--delta", type=float, required=True)
-    ap.add_argument("--members", type=int, nargs="+", default=[1, 2, 3, 4, 5])
-    ap.add_argument("--episodes", type=int, default=50)
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--out", default="out/ablation_ensemble")
-    add_denoiser_flags(ap)
-    args = ap.parse_args()
-    os.makedirs(args.out, exist_ok=True)
-    models = load_models(args.diffuser, args.ensemble, args.env)
-    env = envs.make(args.env)
-    rows = []
-    for m in args.members:
-        policy, params = planner_from_models(first_members(models, m), "ensemble_action", delta=args.delta,
-                                             **denoiser_options(args))
-        res = envs.make_rollout(env, policy, args.steps)(jax.random.PRNGKey(0), args.episodes, params)
-        score = envs.normalized_score(args.env, np.asarray(res.returns))
-        ps = res.policy_state
-        rows.append({
-            "env": args.env, "members": m, "delta": args.delta, "episodes": args.episodes,
-            "return_mean": float(score.mean()), "return_se": float(score.std(ddof=1) / np.sqrt(args.episodes)) if args.episodes > 1 else 0.0,
-            "saved_nfe": float(1 - np.sum(np.asarray(ps.replans)) / max(int(np.sum(np.asarray(ps.steps))), 1)),
-        })
-        print(json.dumps(rows[-1]), flush=True)
-    with open(os.path.join(args.out, "ablation_ensemble.json"), "w") as f:
-        json.dump({**run_meta(args=vars(args)), "rows": rows}, f, indent=1)
+def first_members(models: LoadedModels, m: int, skip: int = 0) -> LoadedModels:
+    """The ensemble made of m members of the trained one, from member `skip` on (default: the first m)."""
+    total = models.ensemble_config.members
+    if skip < 0 or not 1 <= m <= total - skip:
+        raise ValueError(f"ensemble has {total} members; asked for {m} from member {skip}")
+    return pick_members(models, range(skip, skip + m))
+
+
+def member_subsets(total: int, m: int, k: int, seed: int = 0) -> list[tuple[int, ...]]:
+    """k distinct m-member subsets of range(total): all of them if there are at most k, else the first m
+    members and k - 1 others drawn without replacement (seeded per m)."""
+    if not 1 <= m <= total or k < 1:
+        raise ValueError(f"ensemble has {total} members; asked for {k} subsets of {m}")
+    combos = list(itertools.combinations(range(total), m))
+    if k >= len(combos):
+        return combos
+    first, others = combos[0], combos[1:]
+    drawn = np.random.default_rng([seed, m]).choice(len(others), size=k - 1, replace=False)
+    return [first] + [others[i] for i in sorted(drawn)]
+
+
+def summarize(m: int, runs: list[dict], returns: list[np.ndarray]) -> dict:
+    """One M's row over its subsets: return mean over every episode; SE over the subsets' means when
+    there are several (how much the choice of members moves it), else over the episodes."""
+    means = np.array([r.mean() for r in returns])
+    every = np.concatenate(returns)
+    se = means.std(ddof=1) / np.sqrt(len(means)) if len(means) > 1 else (every.std(ddof=1) / np.sqrt(every.size) if every.size > 1 else 0.0)
+    replans, steps = sum(r["replans"] for r in runs), sum(r["steps"] for r in runs)
+    return {"members": m, "subsets": len(runs), "return_mean": float(every.mean()), "return_se": float(se),
+            "saved_nfe": float(1 - replans / max(steps, 1))}
+
+
+def series_label(rows: list[dict]) -> str:
+    """A run's legend entry: its delta, the first member when it skipped some, the subsets when it averaged."""
+    r, k = rows[0], max(x.get("subsets", 1) for x in rows)
+    return (f"delta {r['delta']:g}" + (f", members from {r['first_member']}" if r.get("first_member") else "")
+            + (f", up to {k} subsets per M" if k > 1 else ""))
+
+
+def plot(series: list[list[dict]], path: str, title: str) -> None:
+    """Return against M, one line per run's rows (labelled by delta), each point labelled with its saved NFE."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.errorbar([r["members"] for r in rows], [r["return_mean"] for r in rows], yerr=[r["return_se"] for r in rows], marker="o", capsize=3)
-    for r in rows:
-        ax.annotate(f"{r['saved_nfe']:.0%}", (r["members"], r["return_mean"]), textcoords="offset points", xytext=(4, 6))
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    ms = set()
+    for rows in series:
+        rows = sorted(rows, key=lambda r: r["members"])
+        x = [r["members"] for r in rows]
+        ms.update(x)
+        ax.errorbar(x, [r["return_mean"] for r in rows], yerr=[r["return_se"] for r in rows], marker="o", capsize=3,
+                    ls="-" if len(rows) > 1 else "none", label=series_label(rows))
+        for r in rows:
+            ax.annotate(f"{r['saved_nfe']:.0%}", (r["members"], r["return_mean"]), textcoords="offset points", xytext=(4, 6), fontsize=7)
+    ax.set_xticks(sorted(ms))
     ax.set_xlabel("ensemble members M (labels: saved NFE)")
-    ax.set_ylabel("normalized return")
+    ax.set_ylabel("normalized return (mean +- SE)")
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "ablation_ensemble.png"), dpi=120)
-    print(f"{'M':>2s} {'return':>14s} {'saved NFE':>9s}")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def read_rows(paths: list[str]) -> list[list[dict]]:
+    """The rows of several ablation_ensemble.json files, one list per file."""
+    out = []
+    for p in paths:
+        with open(p) as f:
+            data = json.load(f)
+        if not data.get("rows") or "members" not in data["rows"][0]:
+            raise ValueError(f"{p}: not an ablation_ensemble.json file (no rows with 'members')")
+        out.append(data["rows"])
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="hopper", choices=envs.names())
+    ap.add_argument("--diffuser")
+    ap.add_argument("--ensemble")
+    ap.add_argument("--delta", type=float)
+    ap.add_argument("--plot-from", nargs="+", metavar="JSON", help="no run: draw these ablation_ensemble.json files into one --out PNG")
+    ap.add_argument("--members", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    ap.add_argument("--skip", type=int, default=0,
+                    help="leave out the first SKIP members: M = m takes members SKIP..SKIP+m-1 (which members, not how many)")
+    ap.add_argument("--subsets", type=int, default=1,
+                    help="member subsets per M (all of them if there are fewer; default 1: the first M): "
+                         "M's row averages over them, its SE over their means")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--out", default="out/ablation_ensemble", help="a folder (a PNG file with --plot-from)")
+    add_denoiser_flags(ap)
+    ap.add_argument("--title", help="the figure's title (default: env, episodes)")
+    args = ap.parse_args(argv)
+    if args.plot_from:
+        try:
+            series = read_rows(args.plot_from)
+        except (OSError, ValueError) as e:
+            ap.error(str(e))
+        r = series[0][0]
+        plot(series, args.out, args.title or f"{r['env']}: ensemble size, {r['episodes']} episodes per point")
+        print(f"drew {len(series)} runs into {args.out}")
+        return
+    if args.diffuser is None or args.ensemble is None or args.delta is None:
+        ap.error("--diffuser, --ensemble and --delta are needed (unless --plot-from)")
+    os.makedirs(args.out, exist_ok=True)
+    models = load_models(args.diffuser, args.ensemble, args.env)
+    total = models.ensemble_config.members
+    try:
+        if args.subsets < 1 or (args.subsets > 1 and args.skip):
+            raise ValueError(f"--subsets {args.subsets}: must be >= 1, and 1 with --skip")
+        plan = {m: ([tuple(range(args.skip, args.skip + m))] if args.subsets == 1 else member_subsets(total, m, args.subsets))
+                for m in args.members}  # every size checked before the first rollout
+        for m in args.members:
+            first_members(models, m, args.skip)
+    except ValueError as e:
+        ap.error(str(e))
+    env = envs.make(args.env)
+    rows, subset_rows = [], []
+    for m in args.members:
+        rollout, runs, returns = None, [], []
+        for ids in plan[m]:
+            policy, params = planner_from_models(pick_members(models, ids), "ensemble_action", delta=args.delta,
+                                                 **denoiser_options(args))
+            rollout = rollout or envs.make_rollout(env, policy, args.steps)  # one compile per M: subsets differ in params only
+            res = rollout(jax.random.PRNGKey(0), args.episodes, params)  # the same episodes for every M and subset
+            score = envs.normalized_score(args.env, np.asarray(res.returns))
+            ps = res.policy_state
+            run = {"members": m, "member_ids": list(ids), "return_mean": float(score.mean()),
+                   "replans": int(np.sum(np.asarray(ps.replans))), "steps": int(np.sum(np.asarray(ps.steps)))}
+            subset_rows.append(run)
+            runs.append(run)
+            returns.append(score)
+            if len(plan[m]) > 1:
+                print(json.dumps(run), flush=True)
+        rows.append({"env": args.env, "first_member": args.skip, "delta": args.delta, "episodes": args.episodes,
+                     **summarize(m, runs, returns)})
+        print(json.dumps(rows[-1]), flush=True)
+    with open(os.path.join(args.out, "ablation_ensemble.json"), "w") as f:
+        json.dump({**run_meta(args=vars(args)), "rows": rows, "subset_rows": subset_rows}, f, indent=1)
+    plot([rows], os.path.join(args.out, "ablation_ensemble.png"),
+         args.title or f"{args.env}, {args.episodes} episodes per M")
+    print(f"{'M':>2s} {'return':>14s} {'saved NFE':>9s} {'subsets':>7s}")
     for r in rows:
-        print(f"{r['members']:2d} {r['return_mean']:6.1f} ± {r['return_se']:5.1f} {r['saved_nfe']:9.1%}")
+        print(f"{r['members']:2d} {r['return_mean']:6.1f} ± {r['return_se']:5.1f} {r['saved_nfe']:9.1%} {r['subsets']:7d}")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@
       --out out/ensemble_quality
 
 On the same held-out sample of dataset transitions (s_t, s_{t+1}) -> a_t, for every ensemble
-given: the mean |a_hat - a|, the quantiles of its uncertainty u (the quantity Ensemble Action
+given: the mean |a_hat - a| (and each member's own), the quantiles of its uncertainty u (the quantity Ensemble Action
 compares with delta), and the same quantiles with s_{t+1} perturbed by Gaussian noise (a stand-in
 for a diffuser's off-data plan: a good replanning signal rises there). Also the rank correlation
 of u with the action error. A threshold for one ensemble means nothing for another: these
@@ -26,7 +26,7 @@ import jaxplan.envs as envs
 from jaxplan.cli import positive_int
 from jaxplan.data import load_d4rl
 from jaxplan.data.windows import transition_rows, transitions_at
-from jaxplan.nets import predict
+from jaxplan.nets import make_ensemble, predict
 from jaxplan.provenance import run_meta
 from jaxplan.training import load_ensemble
 
@@ -62,12 +62,14 @@ def measure(path: str, s: np.ndarray, s_next: np.ndarray, a: np.ndarray, noise: 
                          f"the dataset has {s.shape[-1]} / {a.shape[-1]}")
     run = jax.jit(lambda p, x, y: predict(cfg, p, normalizer.normalize(x), normalizer.normalize(y)))
     a_hat, u = (np.asarray(v) for v in run(params, s, s_next))
+    mu, _ = make_ensemble(cfg).apply(params, normalizer.normalize(s), normalizer.normalize(s_next))  # [M, N, A]
     noisy = s_next + noise * np.random.default_rng(seed + 1).standard_normal(s_next.shape).astype(np.float32)
     _, u_noisy = (np.asarray(v) for v in run(params, s, noisy))
     err = np.abs(a_hat - a).mean(axis=-1)
     return {
         "ensemble": path, "head": cfg.head, "members": cfg.members, "uncertainty_kind": cfg.uncertainty,
         "action_error_mean": float(err.mean()),
+        "member_action_errors": [float(e) for e in np.abs(np.asarray(mu) - a).mean(axis=(1, 2))],
         "u_quantiles": {str(q): float(np.quantile(u, q)) for q in QUANTILES},
         "u_noisy_quantiles": {str(q): float(np.quantile(u_noisy, q)) for q in QUANTILES},
         "noisy_over_clean_median": float(np.median(u_noisy) / max(np.median(u), 1e-30)),
@@ -127,6 +129,9 @@ def main(argv=None) -> int:
         q, qn = r["u_quantiles"], r["u_noisy_quantiles"]
         print(f"| {r['ensemble']} | {r['head']} | {r['action_error_mean']:.4f} | {q['0.5']:.3g} | {q['0.9']:.3g} | "
               f"{q['0.99']:.3g} | {qn['0.5']:.3g} | {r['noisy_over_clean_median']:.1f} | {r['spearman_u_error']:.2f} |")
+    for r in public:
+        print(f"{r['ensemble']}: each member's mean abs error, member 0 first: "
+              + ", ".join(f"{e:.4f}" for e in r["member_action_errors"]))
     return 0
 
 

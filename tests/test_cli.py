@@ -322,3 +322,66 @@ def test_plot_training_reads_logs_smooths_and_draws(tmp_path, capsys):
         plot_training.main([str(empty)])
     with pytest.raises(SystemExit):
         plot_training.main(logs + ["--labels", "only one"])
+
+
+def test_ablation_takes_m_members_from_the_one_asked_for():
+    from collections import namedtuple
+
+    import numpy as np
+    from ablation_ensemble import first_members, pick_members
+
+    from jaxplan.planners.build import LoadedModels
+    from jaxplan.training.config import EnsembleTrainConfig
+    params = namedtuple("Params", "diffuser ensemble")("dd", {"w": np.arange(15.0).reshape(5, 3)})
+    models = LoadedModels(None, EnsembleTrainConfig(members=5), params)
+    two = first_members(models, 2)
+    assert two.ensemble_config.members == 2 and two.params.ensemble["w"].tolist() == [[0, 1, 2], [3, 4, 5]]
+    late = first_members(models, 4, skip=1)  # members 1..4: the same count, one member swapped
+    assert late.params.ensemble["w"][:, 0].tolist() == [3, 6, 9, 12] and late.params.diffuser == "dd"
+    for m, skip in ((6, 0), (5, 1), (0, 0), (2, -1)):
+        with pytest.raises(ValueError, match="members"):
+            first_members(models, m, skip)
+    gap = pick_members(models, (0, 4))
+    assert gap.ensemble_config.members == 2 and gap.params.ensemble["w"][:, 0].tolist() == [0, 12]
+    for ids in ((), (1, 1), (5,), (-1,)):
+        with pytest.raises(ValueError, match="members"):
+            pick_members(models, ids)
+
+
+def test_ablation_draws_several_runs_from_their_json_files(tmp_path, capsys):
+    import json
+
+    import ablation_ensemble
+    paths = []
+    for delta, skip in ((0.05, 0), (0.1, 1)):
+        rows = [{"env": "hopper", "members": m, "first_member": skip, "delta": delta, "episodes": 10,
+                 "return_mean": 5.0 * m, "return_se": 1.0, "saved_nfe": 0.9} for m in (2, 3, 4)]
+        path = tmp_path / f"d{delta}.json"
+        path.write_text(json.dumps({"commit": "abc", "rows": rows}))
+        paths.append(str(path))
+    series = ablation_ensemble.read_rows(paths)
+    assert [ablation_ensemble.series_label(s) for s in series] == ["delta 0.05", "delta 0.1, members from 1"]
+    out = tmp_path / "fig.png"
+    ablation_ensemble.main(["--plot-from", *paths, "--out", str(out)])
+    assert out.stat().st_size > 10_000 and "drew 2 runs" in capsys.readouterr().out
+    (tmp_path / "bad.json").write_text(json.dumps({"rows": [{"delta": 0.1}]}))  # a sweep_delta file, say
+    for argv in (["--plot-from", str(tmp_path / "bad.json")], ["--delta", "0.1"]):
+        with pytest.raises(SystemExit):
+            ablation_ensemble.main(argv + ["--out", str(tmp_path / "x.png")])
+
+
+def test_ablation_subsets_are_distinct_seeded_and_start_with_the_first_members():
+    import numpy as np
+    from ablation_ensemble import member_subsets, summarize
+    assert member_subsets(5, 4, 10) == [(0, 1, 2, 3), (0, 1, 2, 4), (0, 1, 3, 4), (0, 2, 3, 4), (1, 2, 3, 4)]  # all 5
+    three = member_subsets(5, 2, 3, seed=1)
+    assert len(three) == 3 == len(set(three)) and three[0] == (0, 1) and three == member_subsets(5, 2, 3, seed=1)
+    assert member_subsets(5, 5, 3) == [(0, 1, 2, 3, 4)]
+    with pytest.raises(ValueError):
+        member_subsets(5, 6, 2)
+    runs = [{"replans": 10, "steps": 100}, {"replans": 30, "steps": 100}]
+    row = summarize(2, runs, [np.array([1.0, 3.0]), np.array([5.0, 7.0])])
+    assert row["return_mean"] == 4.0 and row["saved_nfe"] == 0.8 and row["subsets"] == 2
+    assert row["return_se"] == pytest.approx(np.std([2.0, 6.0], ddof=1) / np.sqrt(2))  # over the subsets' means
+    one = summarize(5, runs[:1], [np.array([1.0, 3.0])])
+    assert one["return_se"] == pytest.approx(np.std([1.0, 3.0], ddof=1) / np.sqrt(2))  # one subset: over episodes

@@ -370,6 +370,8 @@ def test_ensemble_quality_script_reports_the_error_it_measures(ens_run, dataset,
     config, params, normalizer = load_ensemble(ens_run[0])
     a_hat, _ = predict(config.ensemble_config, params, normalizer.normalize(s), normalizer.normalize(s_next))
     assert row["action_error_mean"] == pytest.approx(float(np.abs(np.asarray(a_hat) - a).mean()), rel=1e-5)
+    members = row["member_action_errors"]  # each member alone: the mean's error is at most their mean (convexity)
+    assert len(members) == 2 and len(set(members)) == 2 and row["action_error_mean"] <= np.mean(members) + 1e-6
     assert (out / "ensemble_quality.png").stat().st_size > 0
     with pytest.raises(SystemExit, match=f"obs {OBS} / action {ACT}"):
         bad = tmp_path / "bad.hdf5"
