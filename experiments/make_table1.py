@@ -81,6 +81,16 @@ def committed_paths(pairs: list[str]) -> dict[str, str]:
     return out
 
 
+def ensemble_read(method: str, args: dict) -> str | None:
+    """The ensemble a row's planner read: a grid's one `ensemble` for every row; in an evaluate.py file
+    the head's own for EA, and for DD and Static (whose actions come from an ensemble too) the one
+    evaluate.py gives them, MSE before NLL."""
+    if args.get("ensemble"):
+        return args["ensemble"]
+    mse, nll = args.get("ensemble_mse"), args.get("ensemble_nll")
+    return {"ea_mse": mse, "ea_nll": nll, "ea_calibrated": nll or mse}.get(method, mse or nll)
+
+
 def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, str] | None = None) -> list[dict]:
     """Table I rows of one evaluate.py file, each with its source; `as_calibrated`: its EA rows become ea_calibrated.
 
@@ -96,10 +106,9 @@ def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, st
     for r in data["rows"]:
         if r["method"] not in TABLE1_METHODS:
             continue
-        ens = args.get("ensemble_mse") if r["method"] == "ea_mse" else args.get("ensemble_nll")
+        ens = ensemble_read(r["method"], args)
         dd_path = args.get("diffuser")
-        read = (dd_path,) if r["method"] == "dd" else (dd_path, ens)  # the models this row's planner read
-        mapped = {k: committed_as[k] for k in read if k in committed_as}
+        mapped = {k: committed_as[k] for k in (dd_path, ens) if k in committed_as}
         relabel = as_calibrated and r["method"] in ("ea_mse", "ea_nll")
         out.append({
             "env": r["env"], "dataset": r.get("dataset") or args.get("dataset_name"), "method": "ea_calibrated" if relabel else r["method"],
@@ -112,7 +121,7 @@ def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, st
                 "ensemble_head": meta.get("ensemble_head"),
                 "args": args, "calibration": r.get("calibration"),
                 "diffuser_training": training_steps(committed_as.get(dd_path, dd_path)),
-                "ensemble_training": training_steps(committed_as.get(ens, ens)) if r["method"] != "dd" else None,
+                "ensemble_training": training_steps(committed_as.get(ens, ens)),  # DD and Static take their actions from it too
                 **({"listed_as_calibrated_from": r["method"]} if relabel else {}),
                 **({"committed_as": mapped} if mapped else {}),
             },

@@ -100,8 +100,14 @@ def test_table1_reads_a_device_export_s_training_steps_from_its_committed_copy(t
     assert make_table1.rows_from(path)[0]["source"]["diffuser_training"] is None  # no manifest beside the run's path
     dd, ea = (r["source"] for r in make_table1.rows_from(path, committed_as=make_table1.committed_paths(
         [f"{run}={committed}", f"{ens_run}={ens}"])))
-    assert dd["diffuser_training"] == {"steps": 69200, "device": "H100"} and dd["committed_as"] == {run: committed}  # DD read no ensemble
-    assert ea["committed_as"] == {run: committed, ens_run: ens} and ea["ensemble_training"] == {"steps": 9000}
+    assert dd["diffuser_training"] == {"steps": 69200, "device": "H100"}
+    for src in (dd, ea):  # DD takes its actions from the ensemble too
+        assert src["committed_as"] == {run: committed, ens_run: ens} and src["ensemble_training"] == {"steps": 9000}
+    import make_table1 as mt
+    grid = {"ensemble": "mse.msgpack", "ensemble_mse": "mse.msgpack"}  # an MSE grid: every row read its one ensemble
+    assert mt.ensemble_read("dd", grid) == mt.ensemble_read("ea_mse", grid) == "mse.msgpack"
+    both = {"ensemble_mse": "mse", "ensemble_nll": "nll"}  # evaluate.py: DD and Static read the MSE one first
+    assert [mt.ensemble_read(m, both) for m in ("dd", "static", "ea_mse", "ea_nll", "ea_calibrated")] == ["mse", "mse", "mse", "nll", "nll"]
     (folder / "diffuser_dim32.msgpack").write_bytes(b"other weights")  # no longer the manifest's bytes
     with pytest.raises(ValueError, match="sha256"):
         make_table1.committed_paths([f"{run}={committed}"])
