@@ -40,14 +40,6 @@ def pick_members(models: LoadedModels, ids: Sequence[int]) -> LoadedModels:
     return LoadedModels(models.diffuser_config, cfg, params)
 
 
-def first_members(models: LoadedModels, m: int, skip: int = 0) -> LoadedModels:
-    """The ensemble made of m members of the trained one, from member `skip` on (default: the first m)."""
-    total = models.ensemble_config.members
-    if skip < 0 or not 1 <= m <= total - skip:
-        raise ValueError(f"ensemble has {total} members; asked for {m} from member {skip}")
-    return pick_members(models, range(skip, skip + m))
-
-
 def member_subsets(total: int, m: int, k: int, seed: int = 0) -> list[tuple[int, ...]]:
     """k distinct m-member subsets of range(total): all of them if there are at most k, else the first m
     members and k - 1 others drawn without replacement (seeded per m)."""
@@ -155,9 +147,9 @@ def main(argv: list[str] | None = None) -> None:
         if args.subsets < 1 or (args.subsets > 1 and args.skip):
             raise ValueError(f"--subsets {args.subsets}: must be >= 1, and 1 with --skip")
         plan = {m: ([tuple(range(args.skip, args.skip + m))] if args.subsets == 1 else member_subsets(total, m, args.subsets))
-                for m in args.members}  # every size checked before the first rollout
-        for m in args.members:
-            first_members(models, m, args.skip)
+                for m in args.members}
+        for ids in (ids for subsets in plan.values() for ids in subsets):  # every subset checked before the first rollout
+            pick_members(models, ids)
     except ValueError as e:
         ap.error(str(e))
     env = envs.make(args.env)

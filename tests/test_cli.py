@@ -334,19 +334,19 @@ def test_ablation_takes_m_members_from_the_one_asked_for():
     from collections import namedtuple
 
     import numpy as np
-    from ablation_ensemble import first_members, pick_members
+    from ablation_ensemble import pick_members
 
     from jaxplan.planners.build import LoadedModels
     from jaxplan.training.config import EnsembleTrainConfig
     params = namedtuple("Params", "diffuser ensemble")("dd", {"w": np.arange(15.0).reshape(5, 3)})
     models = LoadedModels(None, EnsembleTrainConfig(members=5), params)
-    two = first_members(models, 2)
+    two = pick_members(models, range(2))
     assert two.ensemble_config.members == 2 and two.params.ensemble["w"].tolist() == [[0, 1, 2], [3, 4, 5]]
-    late = first_members(models, 4, skip=1)  # members 1..4: the same count, one member swapped
+    late = pick_members(models, range(1, 5))  # members 1..4 (--skip 1): the same count, one member swapped
     assert late.params.ensemble["w"][:, 0].tolist() == [3, 6, 9, 12] and late.params.diffuser == "dd"
     for m, skip in ((6, 0), (5, 1), (0, 0), (2, -1)):
         with pytest.raises(ValueError, match="members"):
-            first_members(models, m, skip)
+            pick_members(models, range(skip, skip + m))
     gap = pick_members(models, (0, 4))
     assert gap.ensemble_config.members == 2 and gap.params.ensemble["w"][:, 0].tolist() == [0, 12]
     for ids in ((), (1, 1), (5,), (-1,)):
