@@ -3,8 +3,10 @@
 Members of a deep ensemble are trained independently (different initialisations, same data),
 so the M = m ensemble is the first m members of the trained M = 5 one; `--skip K` takes members
 K..K+m-1 instead. Which members a subset holds can move the return as much as how many (session 51),
-so `--subsets K` averages each M over K subsets of its size (all of them where there are fewer),
-every subset on the same episodes, one compile per M.
+so `--subsets K` averages each M over K subsets of its size (all of them where there are fewer).
+Every subset of every M runs in ONE batched rollout on the same episodes: each row acts and decides
+with its own sub-ensemble through a member mask (`PlannerParams.members`), so the whole table is one
+compile and one batch, as `evaluate_grid.py`'s thresholds are.
 
 Usage: python experiments/ablation_ensemble.py --env hopper --diffuser DD --ensemble E --delta 0.1 --episodes 50 --out DIR
 Several runs in one figure: python experiments/ablation_ensemble.py --plot-from A.json B.json --out fig.png
@@ -20,10 +22,11 @@ import os
 from typing import Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import add_denoiser_flags, denoiser_options
+from jaxplan.cli import add_denoiser_flags, denoiser_options, run_with_bar
 from jaxplan.planners.build import LoadedModels, load_models, planner_from_models
 from jaxplan.provenance import run_meta
 
@@ -110,6 +113,31 @@ def read_rows(paths: list[str]) -> list[list[dict]]:
     return out
 
 
+def member_masks(total: int, subsets: Sequence[Sequence[int]]) -> np.ndarray:
+    """0/1 member masks [S, total], one row per subset of member ids."""
+    masks = np.zeros((len(subsets), total), np.float32)
+    for k, ids in enumerate(subsets):
+        masks[k, list(ids)] = 1.0
+    return masks
+
+
+def run_subsets(env, policy, params, masks: np.ndarray, episodes: int, steps: int, seed: int = 0,
+                chunk_steps: int | None = None, progress: bool = False) -> dict[str, np.ndarray]:
+    """The same `episodes` episodes under every member mask of `masks` [S, M], one batch (subset-major; each row
+    acts and decides with its own sub-ensemble, `PlannerParams.members`): raw returns, replans and steps [S, episodes]."""
+    masks = np.asarray(masks, np.float32)
+    if masks.ndim != 2 or masks.shape[0] < 1 or np.any((masks != 0).sum(axis=1) < 1):
+        raise ValueError(f"masks must be [subsets, members] with at least one member per row, got shape {masks.shape}")
+    s = masks.shape[0]
+    run = envs.make_rollout(env, policy, steps, chunk_steps=chunk_steps)
+    p = params._replace(members=jnp.repeat(jnp.asarray(masks), episodes, axis=0))
+    res = run_with_bar(lambda progress: run(jax.random.PRNGKey(seed), s * episodes, p, repeats=s, progress=progress),
+                       (), steps, "rollout", progress, log_lines=True)
+    ps = res.policy_state
+    return {k: np.asarray(v).reshape(s, episodes) for k, v in
+            (("returns", res.returns), ("replans", ps.replans), ("steps", ps.steps))}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="hopper", choices=envs.names())
@@ -126,6 +154,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--out", default="out/ablation_ensemble", help="a folder (a PNG file with --plot-from)")
+    ap.add_argument("--chunk-steps", type=int, default=100, help="env steps per jitted piece (the progress bar's resolution)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar: one plain line per piece instead")
     add_denoiser_flags(ap)
     ap.add_argument("--title", help="the figure's title (default: env, episodes)")
     args = ap.parse_args(argv)
@@ -152,22 +182,24 @@ def main(argv: list[str] | None = None) -> None:
             pick_members(models, ids)
     except ValueError as e:
         ap.error(str(e))
-    env = envs.make(args.env)
+    subsets = [(m, ids) for m in args.members for ids in plan[m]]
+    print(f"{len(subsets)} member subsets x {args.episodes} episodes, {args.steps} steps, in one batch", flush=True)
+    policy, params = planner_from_models(models, "ensemble_action", delta=args.delta, **denoiser_options(args))
+    masks = member_masks(total, [ids for _, ids in subsets])
+    res = run_subsets(envs.make(args.env), policy, params, masks, args.episodes, args.steps,
+                      chunk_steps=args.chunk_steps, progress=not args.no_progress)
+    res["score"] = np.asarray(envs.normalized_score(args.env, res["returns"]))
     rows, subset_rows = [], []
     for m in args.members:
-        rollout, runs, returns = None, [], []
-        for ids in plan[m]:
-            policy, params = planner_from_models(pick_members(models, ids), "ensemble_action", delta=args.delta,
-                                                 **denoiser_options(args))
-            rollout = rollout or envs.make_rollout(env, policy, args.steps)  # one compile per M: subsets differ in params only
-            res = rollout(jax.random.PRNGKey(0), args.episodes, params)  # the same episodes for every M and subset
-            score = envs.normalized_score(args.env, np.asarray(res.returns))
-            ps = res.policy_state
-            run = {"members": m, "member_ids": list(ids), "return_mean": float(score.mean()),
-                   "replans": int(np.sum(np.asarray(ps.replans))), "steps": int(np.sum(np.asarray(ps.steps)))}
+        runs, returns = [], []
+        for k, (mk, ids) in enumerate(subsets):
+            if mk != m:
+                continue
+            run = {"members": m, "member_ids": list(ids), "return_mean": float(res["score"][k].mean()),
+                   "replans": int(res["replans"][k].sum()), "steps": int(res["steps"][k].sum())}
             subset_rows.append(run)
             runs.append(run)
-            returns.append(score)
+            returns.append(res["score"][k])
             if len(plan[m]) > 1:
                 print(json.dumps(run), flush=True)
         rows.append({"env": args.env, "first_member": args.skip, "delta": args.delta, "episodes": args.episodes,

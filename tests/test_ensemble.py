@@ -197,3 +197,28 @@ def test_config_validation(kwargs, match):
     base = dict(obs_dim=OBS, action_dim=ACT)
     with pytest.raises(ValueError, match=match):
         EnsembleConfig(**{**base, **kwargs})
+
+
+@pytest.mark.parametrize("head", ["mse", "nll"])
+def test_member_mask_equals_restacked_subset(nets, data, head):
+    """A per-example member mask gives each row the sub-ensemble of its members, as re-stacking them would."""
+    cfg, ens, params, apply = nets[head, M]
+    s, s_next, _ = data
+    subsets = [(0, 2), (1,), tuple(range(M))]
+    rows = np.arange(s.shape[0]) % len(subsets)
+    mask = np.zeros((s.shape[0], M), np.float32)
+    for i, k in enumerate(rows):
+        mask[i, list(subsets[k])] = 1.0
+    action, u = predict(cfg, params, s, s_next, jnp.asarray(mask))
+    for k, ids in enumerate(subsets):
+        sub = jax.tree.map(lambda x: x[np.asarray(ids)], params)
+        a_ref, u_ref = predict(cfg.replace(members=len(ids)), sub, s, s_next)
+        sel = rows == k
+        np.testing.assert_allclose(np.asarray(action)[sel], np.asarray(a_ref)[sel], atol=1e-6)
+        np.testing.assert_allclose(np.asarray(u)[sel], np.asarray(u_ref)[sel], rtol=1e-4, atol=1e-7)
+    a_all, u_all = predict(cfg, params, s, s_next, jnp.ones((M,)))  # one [M] mask for every row
+    a_ref, u_ref = predict(cfg, params, s, s_next)
+    np.testing.assert_allclose(a_all, a_ref, atol=1e-6)
+    np.testing.assert_allclose(u_all, u_ref, rtol=1e-5, atol=1e-8)
+    with pytest.raises(ValueError, match="member mask"):
+        predict(cfg, params, s, s_next, jnp.ones((M + 1,)))

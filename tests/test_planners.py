@@ -108,6 +108,40 @@ def test_single_member_always_replans(parts):
     np.testing.assert_array_equal(res.policy_state.replans, T)
 
 
+def test_member_masks_run_every_subset_in_one_batch(parts):
+    """Per-episode member masks (the ensemble-size ablation's one batch) act and decide as the re-stacked sub-ensembles."""
+    env, sample, ecfg, params = parts
+    cfg = PlannerConfig(method="ensemble_action", horizon=H, nfe_per_plan=2 * K, chunk_fractions=(1.0,))
+    subsets = [(0, 1, 2), (0, 1), (2,), (1, 2)]
+    masks = np.zeros((len(subsets), 3), np.float32)
+    for k, ids in enumerate(subsets):
+        masks[k, list(ids)] = 1.0
+    per = B // len(subsets)
+    key = jax.random.PRNGKey(42)
+    deltas = jnp.repeat(jnp.array([0.02, 0.02, 1e9, 1e9]), per)  # the last two subsets: never replan by u
+    params = params._replace(delta=deltas)
+
+    def run(ecfg_, params_):
+        roll = envs.make_rollout(env, make_planner(sample, ecfg_, cfg), T, keep_trajectory=True)
+        return roll(key, B, params_, repeats=len(subsets))
+
+    from ablation_ensemble import run_subsets  # the ablation script's one batch
+
+    masked = run_subsets(env, make_planner(sample, ecfg, cfg), params, masks, per, T, seed=42)  # [subsets, per]
+    full = run(ecfg, params)
+    two = ecfg.replace(members=2)
+    pair = run(two, params._replace(ensemble=jax.tree.map(lambda x: x[np.array([0, 1])], params.ensemble)))
+    rows = lambda k: slice(k * per, (k + 1) * per)  # noqa: E731
+    for k, ref in ((0, full), (1, pair)):  # the masked rows' episodes are the re-stacked ensembles' own
+        np.testing.assert_allclose(masked["returns"][k], np.asarray(ref.returns)[rows(k)], rtol=1e-5)
+        np.testing.assert_array_equal(masked["replans"][k], np.asarray(ref.policy_state.replans)[rows(k)])
+    rep, steps = masked["replans"], masked["steps"]
+    np.testing.assert_array_equal(rep[2], steps[2])  # one member replans every step (DD) whatever delta
+    assert np.all(rep[3] < steps[3])  # two members at the same delta keep their plans
+    with pytest.raises(ValueError, match="at least one member"):
+        run_subsets(env, make_planner(sample, ecfg, cfg), params, np.zeros((1, 3)), per, T)
+
+
 def test_planner_from_models_puts_delta_in_the_params(parts):
     """One compiled rollout serves any threshold: delta travels in params, not in the policy."""
     from types import SimpleNamespace

@@ -134,23 +134,37 @@ def ensemble_loss(
     return member_losses(config, params, s, s_next, a).sum()
 
 
-def ensemble_uncertainty(mu: jax.Array, var: jax.Array, kind: str = "variance") -> jax.Array:
+def ensemble_uncertainty(mu: jax.Array, var: jax.Array, kind: str = "variance", weights: jax.Array | None = None) -> jax.Array:
     """Scalar uncertainty per example from member outputs mu, var [M, ..., A] -> [...].
 
     total = mean_m var_m + Var_m(mu_m) (population variance); "variance" returns its mean over
     action dims, "std" the mean over action dims of sqrt(total) (for MSE members, var = 0, this
-    is the reference code's across-member std of mu).
+    is the reference code's across-member std of mu). `weights` (broadcastable to mu, e.g. a 0/1
+    member mask [M, ..., 1]) takes those means over the members it weights only.
     """
     if kind not in UNCERTAINTIES:
         raise ValueError(f"uncertainty kind must be one of {UNCERTAINTIES} (got {kind!r}).")
-    total = jnp.mean(var, axis=0) + jnp.var(mu, axis=0)
+    if weights is None:
+        total = jnp.mean(var, axis=0) + jnp.var(mu, axis=0)
+    else:
+        w = jnp.broadcast_to(jnp.asarray(weights, mu.dtype), mu.shape)
+        n = jnp.maximum(jnp.sum(w, axis=0), jnp.finfo(mu.dtype).tiny)
+        mean_mu = jnp.sum(w * mu, axis=0) / n
+        total = jnp.sum(w * var, axis=0) / n + jnp.sum(w * jnp.square(mu - mean_mu), axis=0) / n
     if kind == "std":
         total = jnp.sqrt(total)
     return jnp.mean(total, axis=-1)
 
 
+def _member_weights(members: jax.Array, batch_shape: tuple[int, ...]) -> jax.Array:
+    """A member mask [M] or [..., M] (nonzero = in the ensemble) as weights [M, ..., 1] for outputs [M, *batch_shape, A]."""
+    m = jnp.asarray(members, jnp.float32)
+    m = jnp.broadcast_to(m, (*batch_shape, m.shape[-1]))
+    return jnp.moveaxis((m != 0).astype(jnp.float32), -1, 0)[..., None]
+
+
 def predict(
-    config: EnsembleConfig, params: Params, s: jax.Array, s_next: jax.Array
+    config: EnsembleConfig, params: Params, s: jax.Array, s_next: jax.Array, members: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array]:
     """Ensemble action and its uncertainty.
 
@@ -159,9 +173,18 @@ def predict(
       params: stacked member parameters.
       s: current (observed) states [..., obs_dim].
       s_next: planned next states [..., obs_dim].
+      members: optional member mask [M] or [..., M] (nonzero = in the ensemble; per example when
+        it has the batch dims): the sub-ensemble of those members, without re-stacking params,
+        so several member subsets share one compiled call. None: every member.
     Returns:
       (action_mean [..., A], u [...]): the mean over members of mu, and the scalar
       uncertainty per example (0 for a single MSE member).
     """
     mu, var = make_ensemble(config).apply(params, s, s_next)
-    return jnp.mean(mu, axis=0), ensemble_uncertainty(mu, var, config.uncertainty)
+    if members is None:
+        return jnp.mean(mu, axis=0), ensemble_uncertainty(mu, var, config.uncertainty)
+    if jnp.shape(members)[-1] != config.members:
+        raise ValueError(f"member mask has {jnp.shape(members)[-1]} entries; the ensemble has {config.members} members")
+    w = _member_weights(members, mu.shape[1:-1])
+    n = jnp.maximum(jnp.sum(w, axis=0), 1.0)
+    return jnp.sum(w * mu, axis=0) / n, ensemble_uncertainty(mu, var, config.uncertainty, w)

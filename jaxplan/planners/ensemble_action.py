@@ -63,6 +63,11 @@ class PlannerParams(NamedTuple):
     # Threshold(s) overriding make_planner's `delta` (scalar or [B]); passing it here lets one
     # compiled rollout serve any threshold. A [B] array may be shorter than a padded batch.
     delta: Any = None
+    # Member mask(s), [M] or [B, M] (nonzero = in the ensemble; None: all M): each episode acts and
+    # decides with its own sub-ensemble, so one compiled rollout serves every member subset (the
+    # ensemble-size ablation). A row with one member always replans (M = 1). A [B, M] array may be
+    # shorter than a padded batch.
+    members: Any = None
 
 
 @struct.dataclass
@@ -97,13 +102,23 @@ def _per_episode(delta: float | jax.Array, b: int) -> jax.Array:
     return jnp.broadcast_to(d, (b,))
 
 
+def _per_episode_members(members: jax.Array, b: int) -> jax.Array:
+    """A member mask per episode [b, M] from [M] or [B', M], B' <= b (padded with its last row, as `_per_episode`)."""
+    m = jnp.asarray(members, jnp.float32)
+    if m.ndim == 2 and 0 < m.shape[0] < b:
+        m = jnp.concatenate([m, jnp.repeat(m[-1:], b - m.shape[0], axis=0)])
+    return jnp.broadcast_to(m, (b, m.shape[-1]))
+
+
 def plan_action(
-    ensemble_config: EnsembleConfig, ensemble: Any, normalizer: Any, obs: jax.Array, plan: jax.Array, index: jax.Array
+    ensemble_config: EnsembleConfig, ensemble: Any, normalizer: Any, obs: jax.Array, plan: jax.Array, index: jax.Array,
+    members: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """The ensemble's action [B, A] and uncertainty [B] for reaching plan[b, index[b]] (clipped to H - 1) from obs."""
+    """The ensemble's action [B, A] and uncertainty [B] for reaching plan[b, index[b]] (clipped to H - 1) from obs;
+    `members` ([B, M] mask, optional) picks each row's sub-ensemble."""
     h = plan.shape[1]
     target = jnp.take_along_axis(plan, jnp.clip(index, 0, h - 1)[:, None, None], axis=1)[:, 0]
-    return predict(ensemble_config, ensemble, normalizer.normalize(obs), normalizer.normalize(target))
+    return predict(ensemble_config, ensemble, normalizer.normalize(obs), normalizer.normalize(target), members)
 
 
 def make_planner(
@@ -140,19 +155,23 @@ def make_planner(
             sampler_rows=jnp.zeros((), jnp.int32),
         )
 
-    def act(params: PlannerParams, obs: jax.Array, plan: jax.Array, index: jax.Array):
-        return plan_action(ensemble_config, params.ensemble, params.ensemble_normalizer, obs, plan, index)
-
     def step(params: PlannerParams, st: PlannerState, obs: jax.Array, active: jax.Array, rng: jax.Array):
         b = obs.shape[0]
+        mask = None if params.members is None else _per_episode_members(params.members, b)
+
+        def act(plan: jax.Array, index: jax.Array):
+            return plan_action(ensemble_config, params.ensemble, params.ensemble_normalizer, obs, plan, index, mask)
+
         exhausted = st.index >= h
         if always:
             need = active
         elif config.method == "static":
             need = active & exhausted
         else:
-            a_keep, u_next = act(params, obs, st.plan, st.index)
+            a_keep, u_next = act(st.plan, st.index)
             need = active & (exhausted | ~(u_next < st.delta))  # NaN u also replans
+            if mask is not None:
+                need = need | (active & (jnp.sum(mask != 0, axis=-1) <= 1))  # a one-member row always replans
 
         dn = params.diffuser_normalizer
 
@@ -169,7 +188,7 @@ def make_planner(
             def replan(_):
                 plan = sample_rows(rng, obs).astype(st.plan.dtype)
                 index = jnp.ones_like(st.index)
-                return (plan, index, *act(params, obs, plan, index), one, one)
+                return (plan, index, *act(plan, index), one, one)
 
             def keep(_):
                 return st.plan, st.index, a_keep, u_next, zero, zero
@@ -180,7 +199,7 @@ def make_planner(
                 sample_rows, need, rng, obs, st.plan, chunk_sizes_for(b, config.chunk_fractions)
             )
             index = jnp.where(need, 1, st.index)
-            action, u = act(params, obs, plan, index)
+            action, u = act(plan, index)
         live = active.astype(jnp.int32)
         new = st.replace(
             plan=plan,
