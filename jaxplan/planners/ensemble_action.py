@@ -10,7 +10,8 @@ All three are one algorithm with a different replanning rule (METHOD.md §2):
 
 The ensemble always sees the *real* current observation and the plan's next state. The
 first action of a fresh plan is always executed. Each episode carries its own delta, so a
-threshold sweep is one batch. Plans are sampled only for the episodes that need one
+threshold sweep is one batch, and may carry its own member mask (`PlannerParams.members`), so an
+ensemble-size ablation is one batch too. Plans are sampled only for the episodes that need one
 (`compaction.sample_where_needed`), so compute follows the replanning decision.
 """
 
