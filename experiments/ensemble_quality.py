@@ -61,15 +61,18 @@ def measure(path: str, s: np.ndarray, s_next: np.ndarray, a: np.ndarray, noise: 
         raise SystemExit(f"{path}: ensemble is for obs {cfg.obs_dim} / action {cfg.action_dim}, "
                          f"the dataset has {s.shape[-1]} / {a.shape[-1]}")
     run = jax.jit(lambda p, x, y: predict(cfg, p, normalizer.normalize(x), normalizer.normalize(y)))
-    a_hat, u = (np.asarray(v) for v in run(params, s, s_next))
-    mu, _ = make_ensemble(cfg).apply(params, normalizer.normalize(s), normalizer.normalize(s_next))  # [M, N, A]
+    # the clean pairs once more in the same program, with each member's action [M, N, A] (XLA computes the
+    # members' shared forward pass once)
+    with_members = jax.jit(lambda p, x, y: (*predict(cfg, p, normalizer.normalize(x), normalizer.normalize(y)),
+                                            make_ensemble(cfg).apply(p, normalizer.normalize(x), normalizer.normalize(y))[0]))
+    a_hat, u, mu = (np.asarray(v) for v in with_members(params, s, s_next))
     noisy = s_next + noise * np.random.default_rng(seed + 1).standard_normal(s_next.shape).astype(np.float32)
     _, u_noisy = (np.asarray(v) for v in run(params, s, noisy))
     err = np.abs(a_hat - a).mean(axis=-1)
     return {
         "ensemble": path, "head": cfg.head, "members": cfg.members, "uncertainty_kind": cfg.uncertainty,
         "action_error_mean": float(err.mean()),
-        "member_action_errors": [float(e) for e in np.abs(np.asarray(mu) - a).mean(axis=(1, 2))],
+        "member_action_errors": [float(e) for e in np.abs(mu - a).mean(axis=(1, 2))],
         "u_quantiles": {str(q): float(np.quantile(u, q)) for q in QUANTILES},
         "u_noisy_quantiles": {str(q): float(np.quantile(u_noisy, q)) for q in QUANTILES},
         "noisy_over_clean_median": float(np.median(u_noisy) / max(np.median(u), 1e-30)),

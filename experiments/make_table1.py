@@ -63,7 +63,9 @@ def training_steps(checkpoint: str | None) -> dict | None:
 
 def committed_paths(pairs: list[str]) -> dict[str, str]:
     """--committed-as's RUN=COMMITTED pairs as a dict; each COMMITTED must exist and match its manifest's sha256."""
-    import hashlib
+    if not pairs:
+        return {}
+    from jaxplan.provenance import file_sha256  # only with --committed-as: the rest of the script needs no jax
 
     out = {}
     for pair in pairs:
@@ -73,8 +75,7 @@ def committed_paths(pairs: list[str]) -> dict[str, str]:
         want = manifest_files(os.path.dirname(committed)).get(os.path.basename(committed), {}).get("sha256")
         if want is None:
             raise ValueError(f"{committed}: no sha256 for it in {os.path.dirname(committed)}/manifest.json")
-        with open(committed, "rb") as f:
-            got = hashlib.sha256(f.read()).hexdigest()
+        got = file_sha256(committed)
         if got != want:
             raise ValueError(f"{committed}: sha256 {got[:12]}... is not its manifest's {want[:12]}...")
         out[run] = committed

@@ -6,12 +6,19 @@ traced to the code and machine that measured it.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import subprocess
 import sys
 
 import jax
+
+
+def file_sha256(path: str) -> str:
+    """Hex sha256 of a file's bytes (what the model manifests record)."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def git_commit() -> str:

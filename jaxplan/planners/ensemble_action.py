@@ -90,25 +90,18 @@ def saved_nfe(state: PlannerState) -> jax.Array:
     return 1.0 - state.replans / jnp.maximum(state.steps, 1)
 
 
-def _per_episode(delta: float | jax.Array, b: int) -> jax.Array:
-    """A threshold per episode [b] from a scalar or a [B'] array, B' <= b.
+def _per_episode(value: float | jax.Array, b: int, row: tuple[int, ...] = ()) -> jax.Array:
+    """One value of shape `row` per episode, [b, *row], from one value or a [B', *row] array, B' <= b
+    (a threshold: row (); a member mask: row (M,)).
 
-    A shorter array is padded with its last value: `make_rollout` pads a batch to a multiple
-    of the device count with copies of its last episode, so a per-episode delta given for
+    A shorter array is padded with its last row: `make_rollout` pads a batch to a multiple
+    of the device count with copies of its last episode, so a per-episode value given for
     the B requested episodes still fits the padded batch.
     """
-    d = jnp.asarray(delta, jnp.float32)
-    if d.ndim == 1 and 0 < d.shape[0] < b:
-        d = jnp.concatenate([d, jnp.repeat(d[-1:], b - d.shape[0])])
-    return jnp.broadcast_to(d, (b,))
-
-
-def _per_episode_members(members: jax.Array, b: int) -> jax.Array:
-    """A member mask per episode [b, M] from [M] or [B', M], B' <= b (padded with its last row, as `_per_episode`)."""
-    m = jnp.asarray(members, jnp.float32)
-    if m.ndim == 2 and 0 < m.shape[0] < b:
-        m = jnp.concatenate([m, jnp.repeat(m[-1:], b - m.shape[0], axis=0)])
-    return jnp.broadcast_to(m, (b, m.shape[-1]))
+    v = jnp.asarray(value, jnp.float32)
+    if v.ndim == len(row) + 1 and 0 < v.shape[0] < b:
+        v = jnp.concatenate([v, jnp.repeat(v[-1:], b - v.shape[0], axis=0)])
+    return jnp.broadcast_to(v, (b, *row))
 
 
 def plan_action(
@@ -158,7 +151,7 @@ def make_planner(
 
     def step(params: PlannerParams, st: PlannerState, obs: jax.Array, active: jax.Array, rng: jax.Array):
         b = obs.shape[0]
-        mask = None if params.members is None else _per_episode_members(params.members, b)
+        mask = None if params.members is None else _per_episode(params.members, b, jnp.shape(params.members)[-1:])
 
         def act(plan: jax.Array, index: jax.Array):
             return plan_action(ensemble_config, params.ensemble, params.ensemble_normalizer, obs, plan, index, mask)

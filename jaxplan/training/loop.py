@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import os
 import time
@@ -17,6 +16,7 @@ from tqdm.auto import tqdm
 
 from jaxplan.data import Dataset, Normalizer, fit_normalizer
 from jaxplan.distributed import data_mesh, is_main_process, put, replicated
+from jaxplan.provenance import file_sha256
 from jaxplan.training.checkpoint import (
     Checkpointer,
     CheckpointMismatchError,
@@ -176,7 +176,7 @@ def train_model(
             normalizer = ckpt.restore_normalizer(resume)
         elif init_from is not None:
             warm, normalizer = warm_start_params(init_from, meta, jax.eval_shape(functools.partial(init_fn, config)).params)
-            meta = {**meta, "init_from": {"file": os.path.basename(init_from), "sha256": _file_sha256(init_from)}}
+            meta = {**meta, "init_from": {"file": os.path.basename(init_from), "sha256": file_sha256(init_from)}}
         else:
             normalizer = fit_normalizer(config.normalizer, dataset.observations)
         data = make_data(config, dataset, normalizer)
@@ -221,12 +221,6 @@ def warm_start_params(path: str, meta: dict[str, Any], params_shape: Any) -> tup
     if want != got:
         raise ValueError(f"{path}: its parameter shapes are not this configuration's network")
     return params, normalizer
-
-
-def _file_sha256(path: str) -> str:
-    """Hex sha256 of a file."""
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def load_model(
