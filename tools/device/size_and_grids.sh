@@ -1,7 +1,7 @@
 #!/bin/bash
 # Issue 6, the second of two back-to-back device calls (after tools/device/train_models.sh on the still-warm
 # machine, whose exports wait in runs/device_models/): Table I's grids for the datasets in GRIDS (as
-# table1_grids.sh: NAME:HEAD entries, each grid's diffuser runs/device_models/dd_NAME.msgpack when the first
+# table1_grids.sh: NAME:HEAD entries, NAME_TAG:HEAD for a tagged training run's dd_NAME_TAG.msgpack, each grid's diffuser runs/device_models/dd_NAME.msgpack when the first
 # call trained one, else .data/dd/dd_NAME.msgpack (carried), else the committed one) in PAR queues, and beside them one more queue that compares U-Net
 # sizes: experiments/evaluate.py (METHODS, default DD and EA-NLL at SIZE_DELTA, SIZE_EPISODES episodes, the
 # same seeds for each) for every diffuser in SIZES (paths; default the first call's dim-32 and dim-128
@@ -25,10 +25,12 @@ ls -la runs/device_models 2>/dev/null
 pids=()
 for (( q = 0; q < PAR; q++ )); do
   ( for (( j = q; j < ${#names[@]}; j += PAR )); do
-      name=${names[$j]%%:*}; env=${name%%-*}; ds=${name#*-}; head=${names[$j]#*:}; [ "$head" = "${names[$j]}" ] && head=nll
+      name=${names[$j]%%:*}; base=${name%%_*}; env=${base%%-*}; ds=${base#*-}; head=${names[$j]#*:}; [ "$head" = "${names[$j]}" ] && head=nll
+      tag=${name#"$base"}; tag=${tag#_}
       dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack  # carried
-      [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack
-      grid "$env" "$ds" "$dd" "$A/$name/ensemble_$head.msgpack" $(( DEADLINE - 30 ))
+      [ -f "$dd" ] || dd=$A/$base/diffuser_dim32.msgpack
+      [ -n "$tag" ] && [ "$dd" = $A/$base/diffuser_dim32.msgpack ] && { echo "grid $name: no tagged run dd_$name.msgpack, skipped" | tee -a /tmp/summary.md; continue; }
+      GTAG=$tag grid "$env" "$ds" "$dd" "$A/$base/ensemble_$head.msgpack" $(( DEADLINE - 30 ))
     done ) &
   pids+=($!)
 done

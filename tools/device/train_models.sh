@@ -1,9 +1,10 @@
 #!/bin/bash
 # One device call that trains several models side by side on the one GPU, each cut to DEADLINE:
-#   DDS="env:hdf5:init[:dim[:tag]] ..."   Decision Diffusers (U-Net dim `dim`, else DIM, default 32: the
+#   DDS="env:hdf5:init[:dim[:tag[:batch]]] ..."   Decision Diffusers (U-Net dim `dim`, else DIM, default 32: the
 #                             <16 MiB export), all at once; init is an export to continue (--init-from) or
 #                             'none' (from scratch); a tag names the run dd_<dataset>_<tag> (two runs on one
-#                             dataset). An export over 16 MiB (dim 128: ~240 MB) stays in runs/device_models/
+#                             dataset); batch is that run's micro-batch (else BATCH, default 32; x GRAD_ACCUM,
+#                             so 128 gives 256 windows a step). An export over 16 MiB (dim 128: ~240 MB) stays in runs/device_models/
 #                             only, for a next call on the warm machine; $OUT gets its log.
 #   ENSEMBLES="env:head:hdf5 ..."  inverse-dynamics ensembles, one after another in one more job, ENS_SECONDS each.
 # Datasets are carried in (make them on the CPU: `bash tools/device/prepare.sh`, or
@@ -37,15 +38,15 @@ TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - 70 ))}
 echo "$n_dd diffuser(s), ensembles: ${ENSEMBLES:-none}; ${TRAIN_SECONDS} s of training each, memory fraction $FRAC"
 pids=()
 for spec in $DDS; do
-  IFS=: read -r e d init dim tag <<< "$spec"; n=$(basename "$d" .hdf5)${tag:+_$tag}; dim=${dim:-${DIM:-32}}
+  IFS=: read -r e d init dim tag batch <<< "$spec"; n=$(basename "$d" .hdf5)${tag:+_$tag}; dim=${dim:-${DIM:-32}}
   [ -f "$d" ] || { echo "no dataset $d"; continue; }
   INIT=(); [ "$init" != none ] && INIT=(--init-from "$init")
   cap=32; [ "${EXPORT_DTYPE:-float32}" = bfloat16 ] && cap=40  # widest U-Net whose export fits 16 MiB
   dest="$OUT"; [ "$dim" -gt $cap ] && { dest=runs/device_models; mkdir -p "$dest"; }  # too big for $OUT
   ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( TRAIN_SECONDS + 60 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
-      --workdir /tmp/dd_$n --dim $dim --batch-size ${BATCH:-32} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
+      --workdir /tmp/dd_$n --dim $dim --batch-size ${batch:-${BATCH:-32}} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
       "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} > /tmp/logs/dd_$n.log 2>&1
-    echo "dd_$n (dim $dim) rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
+    echo "dd_$n (dim $dim, batch ${batch:-${BATCH:-32}} x ${GRAD_ACCUM:-2}) rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
     cp /tmp/dd_$n/log.jsonl /tmp/logs/dd_${n}_log.jsonl 2>/dev/null ) &
   pids+=($!)
 done
