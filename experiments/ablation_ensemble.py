@@ -28,7 +28,7 @@ import numpy as np
 import jaxplan.envs as envs
 from jaxplan.cli import add_denoiser_flags, denoiser_options, run_with_bar
 from jaxplan.planners.build import LoadedModels, load_models, planner_from_models
-from jaxplan.provenance import run_meta
+from jaxplan.provenance import model_sha256, run_meta
 
 
 def pick_members(models: LoadedModels, ids: Sequence[int]) -> LoadedModels:
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> None:
                      **summarize(m, runs, returns)})
         print(json.dumps(rows[-1]), flush=True)
     with open(os.path.join(args.out, "ablation_ensemble.json"), "w") as f:
-        json.dump({**run_meta(args=vars(args)), "rows": rows, "subset_rows": subset_rows}, f, indent=1)
+        json.dump({**run_meta(args=vars(args), model_sha256=model_sha256(diffuser=args.diffuser, ensemble=args.ensemble)), "rows": rows, "subset_rows": subset_rows}, f, indent=1)
     plot([rows], os.path.join(args.out, "ablation_ensemble.png"),
          args.title or f"{args.env}, {args.episodes} episodes per M")
     print(f"{'M':>2s} {'return':>14s} {'saved NFE':>9s} {'subsets':>7s}")

@@ -28,7 +28,7 @@ from jaxplan.cli import add_denoiser_flags, denoiser_options, non_negative_int, 
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners import saved_nfe
 from jaxplan.planners.build import load_models, planner_from_models
-from jaxplan.provenance import run_meta
+from jaxplan.provenance import model_sha256, run_meta
 
 
 def evaluate(env_name: str, models, method: str, delta: float, episodes: int, steps: int, seed: int,
@@ -174,7 +174,8 @@ def main() -> None:
     if "dt" in args.methods and args.dt is None:
         raise SystemExit("method dt needs --dt (a train_dt.py workdir or export)")
     dn = denoiser_options(args)
-    meta = run_meta(args=vars(args))  # once: the code and machine the run started with
+    meta = run_meta(args=vars(args), model_sha256=model_sha256(diffuser=args.diffuser, ensemble_mse=args.ensemble_mse,
+                                                                   ensemble_nll=args.ensemble_nll, dt=args.dt))  # once: the code and machine the run started with
     rows = []
     for m in args.methods:
         if m == "dt":

@@ -33,7 +33,7 @@ import jaxplan.envs as envs
 from jaxplan.cli import add_denoiser_flags, denoiser_options, positive_int, run_with_bar
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.planners.calibration import grid_rollout, pick_delta_by_return
-from jaxplan.provenance import run_meta
+from jaxplan.provenance import model_sha256, run_meta
 
 
 def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int,
@@ -174,7 +174,7 @@ def main(argv=None) -> int:
     grid_rows = [{"delta": None if not np.isfinite(d) else float(d), "validation": val[i], "reported": rep[i]}
                  for i, d in enumerate(deltas)]
     os.makedirs(args.out, exist_ok=True)
-    meta = run_meta(args=vars(args), ensemble_head=head, denoiser_rows=out["denoiser_rows"],
+    meta = run_meta(args=vars(args), model_sha256=model_sha256(diffuser=args.diffuser, ensemble=args.ensemble), ensemble_head=head, denoiser_rows=out["denoiser_rows"],
                     sampler_calls=out["sampler_calls"], batch=int(len(deltas) * (v + r)))
     args_ = meta["args"]
     args_[f"ensemble_{head}"] = args.ensemble  # make_table1.py reads the ensemble's manifest from here

@@ -16,7 +16,9 @@ Usage: python experiments/make_table1.py docs/results/evaluate_*.json --out docs
   saying so ("listed_as_calibrated_from").
   --committed-as RUN=COMMITTED: a model the run read from RUN (e.g. a device call's fresh export in
   runs/device_models/) was committed, byte for byte, as COMMITTED; its training steps come from
-  COMMITTED's manifest, and the source names both ("committed_as").
+  COMMITTED's manifest, and the source names both ("committed_as"). Runs since session 53 record
+  each model file's sha256 (meta "model_sha256"): a path without a manifest is then looked up by its
+  bytes among the committed models' manifests (source "found_by_sha256"), with no flag needed.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ import functools
 import json
 import os
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout: sources name paths relative to it
+MODELS = os.path.join(ROOT, "jaxplan", "assets", "models")
 TABLE1_METHODS = ("dd", "static", "ea_mse", "ea_nll", "ea_calibrated")
 PAPER = {  # METHOD.md §5, Table I: (normalized return, saved NFE) per (env, dataset, method)
     (env, ds, m): v
@@ -51,6 +55,20 @@ def manifest_files(folder: str) -> dict:
         return json.load(f).get("files", {})
 
 
+@functools.lru_cache(maxsize=None)
+def committed_by_sha256(models_dir: str) -> dict[str, str]:
+    """{sha256: path} of every model file the manifests under `models_dir` list; read once per folder."""
+    out = {}
+    for name in sorted(os.listdir(models_dir)) if os.path.isdir(models_dir) else []:
+        folder = os.path.join(models_dir, name)
+        for file, entry in manifest_files(folder).items():
+            if entry.get("sha256"):
+                path = os.path.join(folder, file)
+                inside = os.path.abspath(path).startswith(ROOT + os.sep)
+                out[entry["sha256"]] = os.path.relpath(path, ROOT) if inside else path
+    return out
+
+
 def training_steps(checkpoint: str | None) -> dict | None:
     """The manifest's record (steps, device) for a checkpoint, or None if it has no manifest."""
     if not checkpoint:
@@ -59,6 +77,13 @@ def training_steps(checkpoint: str | None) -> dict | None:
     if entry is None:
         return None
     return {k: entry[k] for k in ("steps", "paper_steps", "device") if k in entry}
+
+
+def by_sha256(meta: dict, args: dict, models_dir: str) -> dict[str, str]:
+    """{path the run read: committed path with the same bytes}, from the run's recorded model_sha256."""
+    known = committed_by_sha256(models_dir)
+    return {args[role]: known[sha] for role, sha in meta.get("model_sha256", {}).items()
+            if args.get(role) and sha in known and training_steps(args[role]) is None}
 
 
 def committed_paths(pairs: list[str]) -> dict[str, str]:
@@ -92,17 +117,20 @@ def ensemble_read(method: str, args: dict) -> str | None:
     return {"ea_mse": mse, "ea_nll": nll, "ea_calibrated": nll or mse}.get(method, mse or nll)
 
 
-def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, str] | None = None) -> list[dict]:
+def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, str] | None = None,
+              models_dir: str = MODELS) -> list[dict]:
     """Table I rows of one evaluate.py file, each with its source; `as_calibrated`: its EA rows become ea_calibrated.
 
-    `committed_as` maps a model path the run read to the committed file with the same bytes (`committed_paths`).
+    `committed_as` maps a model path the run read to the committed file with the same bytes (`committed_paths`);
+    paths it does not map are looked up by the run's recorded sha256 among `models_dir`'s manifests.
     """
-    committed_as = committed_as or {}
     with open(path) as f:
         data = json.load(f)
     if "meta" not in data or "rows" not in data:
         raise ValueError(f"{path}: not an evaluate.py result file (needs 'meta' and 'rows')")
     meta, args = data["meta"], data["meta"].get("args", {})
+    found = {k: v for k, v in by_sha256(meta, args, models_dir).items() if k not in (committed_as or {})}
+    committed_as = {**found, **(committed_as or {})}
     out = []
     for r in data["rows"]:
         if r["method"] not in TABLE1_METHODS:
@@ -125,6 +153,7 @@ def rows_from(path: str, as_calibrated: bool = False, committed_as: dict[str, st
                 "ensemble_training": training_steps(committed_as.get(ens, ens)),  # DD and Static take their actions from it too
                 **({"listed_as_calibrated_from": r["method"]} if relabel else {}),
                 **({"committed_as": mapped} if mapped else {}),
+                **({"found_by_sha256": sorted(k for k in mapped if k in found)} if any(k in found for k in mapped) else {}),
             },
         })
     return out

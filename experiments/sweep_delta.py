@@ -27,7 +27,7 @@ import jaxplan.envs as envs
 from jaxplan.cli import add_denoiser_flags, denoiser_options
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners.build import load_models, planner_from_models
-from jaxplan.provenance import run_meta
+from jaxplan.provenance import model_sha256, run_meta
 
 
 def sweep(env_name: str, models, deltas, seeds: int, episodes: int, steps: int, seed: int = 0, **denoiser) -> list[dict]:
@@ -126,7 +126,7 @@ def main() -> None:
         return
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "sweep_delta.json"), "w") as f:
-        json.dump({**run_meta(args=vars(args)), "rows": rows}, f, indent=1)
+        json.dump({**run_meta(args=vars(args), model_sha256=model_sha256(diffuser=args.diffuser, ensemble=args.ensemble)), "rows": rows}, f, indent=1)
     plot([("", rows)], os.path.join(args.out, "sweep_delta.png"), f"{args.env}: return and saved NFE vs delta")
     print(f"{'delta':>8s} {'return':>14s} {'saved NFE':>9s}")
     for r in rows:

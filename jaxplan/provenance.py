@@ -21,6 +21,11 @@ def file_sha256(path: str) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
+def model_sha256(**paths: str | None) -> dict[str, str]:
+    """{role: sha256} of each model file a run reads (roles as keyword names; None or missing paths skipped)."""
+    return {role: file_sha256(p) for role, p in paths.items() if p and os.path.isfile(p)}
+
+
 def git_commit() -> str:
     """The current git commit (with '+dirty' when tracked files differ from it), or 'unknown'.
 

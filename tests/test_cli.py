@@ -115,6 +115,36 @@ def test_table1_reads_a_device_export_s_training_steps_from_its_committed_copy(t
         make_table1.committed_paths([run])
 
 
+def test_table1_finds_a_device_export_s_committed_copy_by_its_recorded_sha256(tmp_path):
+    import json
+
+    import make_table1
+    from jaxplan.provenance import model_sha256
+    models = tmp_path / "models"
+    folder = models / "hopper-medium-expert"
+    folder.mkdir(parents=True)
+    (folder / "diffuser_dim32.msgpack").write_bytes(b"weights")
+    run = tmp_path / "dd_run.msgpack"  # a device call's export, byte for byte the committed file
+    run.write_bytes(b"weights")
+    shas = model_sha256(diffuser=str(run), ensemble=None, dt=str(tmp_path))  # None and folders are skipped
+    assert list(shas) == ["diffuser"]
+    (folder / "manifest.json").write_text(json.dumps({"files": {"diffuser_dim32.msgpack": {"sha256": shas["diffuser"], "steps": 291500}}}))
+    make_table1.manifest_files.cache_clear()
+    make_table1.committed_by_sha256.cache_clear()
+    path = tmp_path / "g.json"
+    path.write_text(json.dumps({"meta": {"commit": "abc", "device": "H100", "model_sha256": shas,
+                                         "args": {"dataset_name": "medium-expert", "diffuser": str(run)}},
+                                "rows": [_row("dd", 50, 86.0, 0.0)]}))
+    src = make_table1.rows_from(str(path), models_dir=str(models))[0]["source"]
+    assert src["diffuser_training"] == {"steps": 291500}
+    assert src["committed_as"] == {str(run): str(folder / "diffuser_dim32.msgpack")} and src["found_by_sha256"] == [str(run)]
+    other = dict(shas, diffuser="0" * 64)  # bytes no manifest lists: no steps, rather than a wrong guess
+    path.write_text(json.dumps({"meta": {"commit": "abc", "model_sha256": other, "args": {"diffuser": str(run)}},
+                                "rows": [_row("dd", 50, 86.0, 0.0)]}))
+    src = make_table1.rows_from(str(path), models_dir=str(models))[0]["source"]
+    assert src["diffuser_training"] is None and "found_by_sha256" not in src
+
+
 def test_provenance_names_commit_device_and_command(tmp_path, monkeypatch):
     import re
 
