@@ -3,8 +3,8 @@
 1. Runs B hopper and walker2d episodes in parallel with a random policy and a PD controller
    and prints return, length and D4RL normalized score.
 2. Plans with the committed checkpoints of one dataset (jaxplan/assets/models/<env>-<dataset>/,
-   default hopper medium; `--dataset hopper-medium-expert` for the other with thresholds; see
-   their manifests), replanning every step (DD) or only when the ensemble is uncertain
+   default hopper medium-expert, the best trained: DD 86.3 over 50 full episodes; `--dataset NAME`
+   for any of the six, whose manifests all name their thresholds), replanning every step (DD) or only when the ensemble is uncertain
    (Ensemble Action at the manifest's two thresholds: the one chosen by return on validation
    seeds and the one calibrated for 90% saved NFE), and prints return, replans, saved NFE and
    wall-clock side by side, then that dataset's Table I rows (full 1000-step episodes) from
@@ -196,7 +196,7 @@ def main() -> None:
     ap.add_argument("--planner-steps", type=int, default=40)
     ap.add_argument("--planner-batch", type=int, default=2)
     ap.add_argument("--untrained", action="store_true", help="tiny random-weight planners instead of the checkpoints")
-    ap.add_argument("--dataset", default="hopper-medium",
+    ap.add_argument("--dataset", default="hopper-medium-expert",
                     help="committed checkpoints to plan with (<env>-<dataset> whose manifest names EA thresholds)")
     args = ap.parse_args()
     choices = demo_datasets()
