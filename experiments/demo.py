@@ -4,12 +4,12 @@
    and prints return, length and D4RL normalized score.
 2. Plans with the committed checkpoints of one dataset (jaxplan/assets/models/<env>-<dataset>/,
    default hopper medium-expert, the best trained: DD 86.3 over 50 full episodes; `--dataset NAME`
-   for any of the six, whose manifests all name their thresholds), replanning every step (DD) or only when the ensemble is uncertain
-   (Ensemble Action at the manifest's two thresholds: the one chosen by return on validation
-   seeds and the one calibrated for 90% saved NFE), and prints return, replans, saved NFE and
-   wall-clock side by side, then that dataset's Table I rows (full 1000-step episodes) from
-   docs/results/table1.json when the checkout has it. `--untrained` shows the same accounting
-   with tiny random-weight planners and a delta sweep in one batch instead.
+   for any of the six, whose manifests all name their thresholds), replanning every step (DD) or
+   only when the ensemble is uncertain (Ensemble Action at the manifest's two thresholds: the one
+   chosen by return on validation seeds and the one calibrated for 90% saved NFE), and prints
+   return, replans, saved NFE and wall-clock side by side, then that dataset's Table I rows (full
+   1000-step episodes) from docs/results/table1.json when the checkout has it. `--untrained` shows
+   the same accounting with tiny random-weight planners and a delta sweep in one batch instead.
 """
 
 from __future__ import annotations
