@@ -424,6 +424,28 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     assert (out / "plan_quality.png").stat().st_size > 0
     with pytest.raises(ValueError, match="walker2d"):
         plan_quality.main(argv[:1] + ["walker2d"] + argv[2:])
+    # experiments/uncertainty_signal.py: the same rows and keys, so the same plans, executed open loop
+    import uncertainty_signal
+    us_out = tmp_path / "us"
+    us_argv = argv[:-1] + [str(us_out), "--steps", "5", "--deltas", "0", "1e9"]
+    assert uncertainty_signal.main(us_argv) == 0
+    us = json.loads((us_out / "uncertainty_signal.json").read_text())["rows"][0]
+    assert us["first_step_miss_std"] == pytest.approx(row["feasibility_error_std"], rel=1e-3)  # step 0 is plan_quality's check
+    assert len(us["u_by_step"]) == len(us["miss_by_step"]) == len(us["live_fraction_by_step"]) == 5
+    assert us["live_fraction_by_step"][0] == 1.0 and 6 <= us["live_steps"] <= 30
+    assert us["fraction_over_delta"] == {"0.0": 1.0, "1000000000.0": 0.0}  # u > 0 always, never above 1e9
+    # no step has u <= 0; under 1e9 are all of them, so their mean miss is the per-step means' live-weighted mean
+    assert us["miss_at_or_under_delta"]["0.0"] is None
+    alive = np.array(us["live_fraction_by_step"]) * 6  # live episodes by step (None: a step with none left)
+    per_step = np.array([0.0 if m is None else m for m in us["miss_by_step"]])
+    assert all((m is None) == (n == 0) for m, n in zip(us["miss_by_step"], alive))
+    assert us["miss_at_or_under_delta"]["1000000000.0"] == pytest.approx(float(np.dot(per_step, alive) / alive.sum()), rel=1e-4)
+    assert -1 <= us["rank_correlation_u_miss"] <= 1 and len(us["miss_by_u_fifth"]) == 5
+    assert (us_out / "uncertainty_signal.png").stat().st_size > 0
+    with pytest.raises(SystemExit):  # the plan has 8 states: at most 7 steps of it
+        uncertainty_signal.main(argv[:-1] + [str(us_out), "--steps", "8"])
+    assert uncertainty_signal.rank_correlation(np.arange(5.0), np.arange(5.0) ** 3) == pytest.approx(1.0)
+    assert np.isnan(uncertainty_signal.rank_correlation(np.ones(4), np.arange(4.0)))
 
 
 def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
