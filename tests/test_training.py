@@ -448,6 +448,41 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     assert np.isnan(uncertainty_signal.rank_correlation(np.ones(4), np.arange(4.0)))
 
 
+def test_episode_trace_is_the_rollout_s_own_episodes(dd_run, ens_run, tmp_path):
+    """experiments/episode_trace.py on tiny models: its stepped rollout is make_rollout's, step for step."""
+    import json
+
+    import jaxplan.envs as envs
+    import episode_trace
+    from jaxplan.planners.build import load_models, planner_from_models
+    steps, b, delta = 6, 3, 1e-3
+    out = tmp_path / "et"
+    assert episode_trace.main(["--env", "hopper", "--diffuser", dd_run[0], "--ensemble", ens_run[0], "--delta", str(delta),
+                               "--episodes", str(b), "--steps", str(steps), "--window", "2", "--no-progress",
+                               "--out", str(out)]) == 0
+    data = json.loads((out / "episode_trace.json").read_text())
+    row, tr = data["rows"][0], {k: np.array(v) for k, v in data["per_step"].items()}
+    policy, params = planner_from_models(load_models(dd_run[0], ens_run[0]), "ensemble_action", delta=delta)
+    ref = envs.make_rollout(envs.make("hopper"), policy, steps)(jax.random.PRNGKey(0), b, params)
+    assert row["lengths"] == np.asarray(ref.lengths).tolist()
+    np.testing.assert_allclose(row["normalized_returns"], envs.normalized_score("hopper", np.asarray(ref.returns)), rtol=1e-5)
+    assert row["replans"] == tr["replanned"].sum(axis=0).tolist() == np.asarray(ref.policy_state.replans).tolist()
+    assert tr["replanned"][0].all() and (tr["age"][0] == 0).all()  # the first step plans, and its plan is new
+    live = tr["active"]
+    for t in range(1, tr["age"].shape[0]):  # a kept plan ages one step a step; a replan resets it to 0
+        keep = live[t] & ~tr["replanned"][t]
+        np.testing.assert_array_equal(tr["age"][t][keep], tr["age"][t - 1][keep] + 1)
+        assert (tr["age"][t][live[t] & tr["replanned"][t]] == 0).all()
+    assert (out / "episode_trace.png").stat().st_size > 0
+    fake = {"u": np.array([[1.0], [3.0], [2.0], [0.5]]), "replanned": np.array([[1], [0], [1], [0]], bool),
+            "age": np.array([[0], [1], [0], [1]]), "lengths": np.array([4]), "terminated": np.array([True])}
+    w = episode_trace.windows(fake, delta=0.5, window=2)
+    assert w["falls"] == [{"episode": 0, "length": 4, "replans": 1, "max_age": 1, "max_u_over_delta": 4.0}]
+    assert w["other_stretches"] == 1 and w["other_mean"] == {"replans": 1.0, "max_age": 1.0, "max_u_over_delta": 6.0}
+    with pytest.raises(SystemExit):
+        episode_trace.main(["--env", "hopper", "--diffuser", dd_run[0], "--ensemble", ens_run[0], "--delta", "-1"])
+
+
 def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
     """experiments/evaluate_grid.py on tiny models and MJX hopper: Table I's four rows from one batch, read back by make_table1."""
     import json
