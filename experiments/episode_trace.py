@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import positive_int
+from jaxplan.cli import positive_int, run_with_bar
 from jaxplan.envs.rollout import make_stepper
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.provenance import model_sha256, run_meta
@@ -35,7 +35,8 @@ from jaxplan.provenance import model_sha256, run_meta
 
 def trace(env_name: str, models, delta: float, episodes: int, steps: int, seed: int,
           progress=None) -> dict[str, np.ndarray]:
-    """[steps, B] arrays u, replanned, age, active (at the step's start) and reward, from one EA rollout."""
+    """[steps, B] arrays u, replanned, age, active (at the step's start) and reward, from one EA rollout;
+    `progress(1)` after every step (`jaxplan.cli.run_with_bar`'s bar)."""
     env = envs.make(env_name)
     policy, params = planner_from_models(models, "ensemble_action", delta=delta)
     start, advance = make_stepper(env, policy, 1)
@@ -60,7 +61,7 @@ def trace(env_name: str, models, delta: float, episodes: int, steps: int, seed: 
         out["reward"].append(new_ret - ret)
         replans, ret = now, new_ret
         if progress is not None:
-            progress(t + 1)
+            progress(1)
     result = {k: np.stack(v) for k, v in out.items()}
     result["lengths"] = np.asarray(carry.lengths)
     result["returns"] = np.asarray(carry.returns)
@@ -132,11 +133,8 @@ def main(argv=None) -> int:
     if not args.delta >= 0:
         p.error(f"--delta must be >= 0, got {args.delta}")
     models = load_models(args.diffuser, args.ensemble, env=args.env)
-    from tqdm import tqdm
-
-    with tqdm(total=args.steps, desc="EA steps", unit="step", disable=args.no_progress) as bar:
-        tr = trace(args.env, models, args.delta, args.episodes, args.steps, args.seed,
-                   progress=lambda n: bar.update(n - bar.n))
+    tr = run_with_bar(trace, (args.env, models, args.delta, args.episodes, args.steps, args.seed), args.steps,
+                      "EA steps", not args.no_progress)
     score = envs.normalized_score(args.env, tr["returns"])
     summary = windows(tr, args.delta, args.window)
     row = {"lengths": tr["lengths"].tolist(), "normalized_returns": score.tolist(), "terminated": tr["terminated"].tolist(),
