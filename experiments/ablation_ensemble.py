@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import add_denoiser_flags, denoiser_options, run_with_bar
+from jaxplan.cli import add_denoiser_flags, add_target_return_flag, denoiser_options, run_with_bar
 from jaxplan.planners.build import LoadedModels, load_models, planner_from_models
 from jaxplan.provenance import model_sha256, run_meta
 
@@ -157,6 +157,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--chunk-steps", type=int, default=100, help="env steps per jitted piece (the progress bar's resolution)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar: one plain line per piece instead")
     add_denoiser_flags(ap)
+    add_target_return_flag(ap)
     ap.add_argument("--title", help="the figure's title (default: env, episodes)")
     args = ap.parse_args(argv)
     if args.plot_from:
@@ -184,7 +185,8 @@ def main(argv: list[str] | None = None) -> None:
         ap.error(str(e))
     subsets = [(m, ids) for m in args.members for ids in plan[m]]
     print(f"{len(subsets)} member subsets x {args.episodes} episodes, {args.steps} steps, in one batch", flush=True)
-    policy, params = planner_from_models(models, "ensemble_action", delta=args.delta, **denoiser_options(args))
+    policy, params = planner_from_models(models, "ensemble_action", delta=args.delta, target_return=args.target_return,
+                                          **denoiser_options(args))
     masks = member_masks(total, [ids for _, ids in subsets])
     res = run_subsets(envs.make(args.env), policy, params, masks, args.episodes, args.steps,
                       chunk_steps=args.chunk_steps, progress=not args.no_progress)

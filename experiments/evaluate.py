@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import add_denoiser_flags, denoiser_options, non_negative_int, run_with_bar
+from jaxplan.cli import add_denoiser_flags, add_target_return_flag, denoiser_options, non_negative_int, run_with_bar
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners import saved_nfe
 from jaxplan.planners.build import load_models, planner_from_models
@@ -156,6 +156,7 @@ def main() -> None:
     ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs)")
     ap.add_argument("--out", default="out/evaluate")
     add_denoiser_flags(ap)
+    add_target_return_flag(ap)
     add_distributed_flags(ap)
     args = ap.parse_args()
     initialize_from_args(args)  # several hosts: before anything touches a device
@@ -173,7 +174,7 @@ def main() -> None:
         raise SystemExit("dd, static and ea_* need --diffuser and --ensemble-mse or --ensemble-nll (DD and Static use an ensemble for actions too)")
     if "dt" in args.methods and args.dt is None:
         raise SystemExit("method dt needs --dt (a train_dt.py workdir or export)")
-    dn = denoiser_options(args)
+    dn = {**denoiser_options(args), "target_return": args.target_return}
     meta = run_meta(args=vars(args), model_sha256=model_sha256(diffuser=args.diffuser, ensemble_mse=args.ensemble_mse,
                                                                    ensemble_nll=args.ensemble_nll, dt=args.dt))  # once: the code and machine the run started with
     rows = []

@@ -30,7 +30,7 @@ import jax
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import add_denoiser_flags, denoiser_options, positive_int, run_with_bar
+from jaxplan.cli import add_denoiser_flags, add_target_return_flag, denoiser_options, positive_int, run_with_bar
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.planners.calibration import grid_rollout, pick_delta_by_return
 from jaxplan.provenance import model_sha256, run_meta
@@ -141,6 +141,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (logs)")
     ap.add_argument("--out", default="out/evaluate_grid")
     add_denoiser_flags(ap)
+    add_target_return_flag(ap)
     args = ap.parse_args(argv)
     grid = np.unique(np.asarray(args.grid, np.float64))
     if (grid <= 0).any() or not np.isfinite(grid).all():
@@ -157,7 +158,8 @@ def main(argv=None) -> int:
           f"{args.steps} steps, as one batch in jitted pieces of {args.chunk_steps} steps (the first compiles)", flush=True)
     t0 = time.perf_counter()
     out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed, args.chunk_steps, not args.no_progress,
-                   tuple(args.chunk_fractions) if args.chunk_fractions else None, **denoiser_options(args))
+                   tuple(args.chunk_fractions) if args.chunk_fractions else None, target_return=args.target_return,
+                   **denoiser_options(args))
     wall = time.perf_counter() - t0
     val = [summarize(out, i, slice(0, v)) for i in range(len(deltas))]
     rep = [summarize(out, i, slice(v, v + r)) for i in range(len(deltas))]

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import add_denoiser_flags, denoiser_options
+from jaxplan.cli import add_denoiser_flags, add_target_return_flag, denoiser_options
 from jaxplan.distributed import add_distributed_flags, initialize_from_args, is_main_process
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.provenance import model_sha256, run_meta
@@ -112,6 +112,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--out", default="out/sweep_delta")
     add_denoiser_flags(ap)
+    add_target_return_flag(ap)
     add_distributed_flags(ap)
     args = ap.parse_args()
     if args.plot_from:
@@ -121,7 +122,7 @@ def main() -> None:
         ap.error("--diffuser and --ensemble are needed (unless --plot-from)")
     initialize_from_args(args)  # several hosts: before anything touches a device
     rows = sweep(args.env, load_models(args.diffuser, args.ensemble, args.env), args.deltas, args.seeds, args.episodes, args.steps,
-                 **denoiser_options(args))
+                 target_return=args.target_return, **denoiser_options(args))
     if not is_main_process():
         return
     os.makedirs(args.out, exist_ok=True)

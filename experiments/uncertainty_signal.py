@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import positive_int
+from jaxplan.cli import add_target_return_flag, positive_int
 from jaxplan.data import load_d4rl
 from jaxplan.data.windows import transitions_at
 from jaxplan.nets import predict
@@ -147,7 +147,7 @@ def main(argv=None) -> int:
     p.add_argument("--ensemble", required=True, help="exported ensemble (or training workdir)")
     p.add_argument("--transitions", type=positive_int, default=64, help="states planned from (one plan each)")
     p.add_argument("--steps", type=positive_int, default=50, help="steps of each plan executed (< the horizon)")
-    p.add_argument("--target-return", type=float, default=0.9, help="the planner's return condition")
+    add_target_return_flag(p)
     p.add_argument("--deltas", type=float, nargs="*", default=[0.01, 0.02, 0.05, 0.1], help="thresholds to count u over")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/uncertainty_signal")

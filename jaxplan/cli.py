@@ -4,6 +4,7 @@ message, and a progress bar over a chunked rollout."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any, Callable
 
@@ -61,6 +62,24 @@ def add_denoiser_flags(ap: argparse.ArgumentParser) -> None:
                          "XLA's (cuDNN on a GPU), or one GEMM each (jaxplan.nets.conv)")
     ap.add_argument("--sample-dtype", default="float32", choices=SAMPLE_DTYPES,
                     help="operand dtype of the U-Net's convolutions and matmuls while sampling")
+
+
+def add_target_return_flag(ap: argparse.ArgumentParser) -> None:
+    """--target-return: the normalized return the diffuser's plans are conditioned on (the paper's 0.9)."""
+
+    def target(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        return value
+
+    ap.add_argument("--target-return", type=target, default=0.9,
+                    help="normalized return the plans are conditioned on (default: the paper's 0.9); a dataset's "
+                         "labels are its discounted returns-to-go over returns_scale, so a value above the data's "
+                         "largest label asks the diffuser to extrapolate")
 
 
 def denoiser_options(args: argparse.Namespace) -> dict:
