@@ -14,7 +14,8 @@ Reported over every step of every episode still alive: Spearman's rank correlati
 miss and with k, the mean miss in each fifth of u, the per-step means of u and the miss, the
 fraction alive, and for each --deltas threshold the fraction of steps over it and the mean miss
 of the steps at or under it (those EA would keep executing; compare the first step's miss, a fresh
-plan's, which DD executes every step). Writes
+plan's, which DD executes every step). --uncertainty std measures the reference code's u (the mean
+over action dims of the members' standard deviation) instead of the paper's variance. Writes
 uncertainty_signal.json and .png.
 """
 
@@ -34,6 +35,7 @@ from jaxplan.cli import add_target_return_flag, positive_int
 from jaxplan.data import load_d4rl
 from jaxplan.data.windows import transitions_at
 from jaxplan.nets import predict
+from jaxplan.nets.ensemble import UNCERTAINTIES
 from jaxplan.planners.build import LoadedModels, load_models, sampler_from_models
 from jaxplan.provenance import model_sha256, run_meta
 
@@ -50,10 +52,13 @@ def rank_correlation(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def open_loop(models: LoadedModels, env, qpos: np.ndarray, qvel: np.ndarray, s: np.ndarray, target_return: float,
-              seed: int, steps: int) -> dict[str, np.ndarray]:
+              seed: int, steps: int, uncertainty: str | None = None) -> dict[str, np.ndarray]:
     """Plan once from each state and execute the plan for `steps` steps: per step k, [steps, N] arrays of
-    u_k, the live mask (not terminated before k) and the states s_k, s_(k+1) [steps, N, D], and the plan."""
+    u_k, the live mask (not terminated before k) and the states s_k, s_(k+1) [steps, N, D], and the plan.
+    `uncertainty` ("variance" or "std") overrides the ensemble's own kind of u; the actions do not change."""
     dcfg, ecfg = models.diffuser_config, models.ensemble_config.ensemble_config
+    if uncertainty is not None:
+        ecfg = ecfg.replace(uncertainty=uncertainty)
     if not 1 <= steps < dcfg.horizon:
         raise ValueError(f"--steps must be in [1, {dcfg.horizon - 1}] (the plan has {dcfg.horizon} states), got {steps}")
     p = models.params
@@ -149,10 +154,13 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=positive_int, default=50, help="steps of each plan executed (< the horizon)")
     add_target_return_flag(p)
     p.add_argument("--deltas", type=float, nargs="*", default=[0.01, 0.02, 0.05, 0.1], help="thresholds to count u over")
+    p.add_argument("--uncertainty", choices=UNCERTAINTIES, default=None,
+                   help="kind of u: 'variance' (the paper's equation) or 'std' (the reference code's); default the ensemble's own")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/uncertainty_signal")
     args = p.parse_args(argv)
     models = load_models(args.diffuser, args.ensemble, env=args.env)
+    kind = args.uncertainty or models.ensemble_config.ensemble_config.uncertainty
     env = envs.make(args.env)
     dataset = load_d4rl(args.dataset, obs_dim=env.observation_size, action_dim=env.action_size)
     qpos, qvel = dataset.infos.get("qpos"), dataset.infos.get("qvel")
@@ -162,19 +170,19 @@ def main(argv=None) -> int:
     s, s_next, _ = transitions_at(dataset, rows)
     std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)  # plan_quality.py's units
     try:
-        run = open_loop(models, env, qpos[rows], qvel[rows], s, args.target_return, args.seed, args.steps)
+        run = open_loop(models, env, qpos[rows], qvel[rows], s, args.target_return, args.seed, args.steps, kind)
     except ValueError as e:
         p.error(str(e))
-    row = {**summarize(run, std, args.deltas), "diffuser": args.diffuser, "ensemble": args.ensemble}
+    row = {**summarize(run, std, args.deltas), "diffuser": args.diffuser, "ensemble": args.ensemble, "uncertainty": kind}
     os.makedirs(args.out, exist_ok=True)
     plot(row, f"{args.env}, {s.shape[0]} plans", os.path.join(args.out, "uncertainty_signal.png"))
     meta = run_meta(seed=args.seed, dataset=args.dataset, transitions=int(s.shape[0]), steps=args.steps,
-                    target_return=args.target_return,
+                    target_return=args.target_return, uncertainty=kind,
                     model_sha256=model_sha256(diffuser=args.diffuser, ensemble=args.ensemble))
     with open(os.path.join(args.out, "uncertainty_signal.json"), "w") as f:
         json.dump({"meta": meta, "rows": [row]}, f, indent=1)
     print(f"{s.shape[0]} plans from states of {args.dataset}, each executed open loop for {args.steps} steps; "
-          f"{row['live_steps']} live steps")
+          f"{row['live_steps']} live steps; u is the ensemble's {kind}")
     print(f"Spearman: u with the miss {row['rank_correlation_u_miss']:.3f}, u with k {row['rank_correlation_u_step']:.3f}, "
           f"the miss with k {row['rank_correlation_miss_step']:.3f}")
     print("mean miss (stds) by fifth of u: " + ", ".join(

@@ -443,6 +443,17 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     assert us["miss_at_or_under_delta"]["1000000000.0"] == pytest.approx(float(np.dot(per_step, alive) / alive.sum()), rel=1e-4)
     assert -1 <= us["rank_correlation_u_miss"] <= 1 and len(us["miss_by_u_fifth"]) == 5
     assert (us_out / "uncertainty_signal.png").stat().st_size > 0
+    # --uncertainty std: the reference code's u on the same plans and actions, so the same misses and another u
+    own = models.ensemble_config.ensemble_config.uncertainty
+    other = {"variance": "std", "std": "variance"}[own]
+    assert us["uncertainty"] == own
+    assert uncertainty_signal.main(argv[:-1] + [str(tmp_path / "us2")] + us_argv[len(argv):] + ["--uncertainty", other]) == 0
+    us2 = json.loads((tmp_path / "us2" / "uncertainty_signal.json").read_text())
+    assert us2["rows"][0]["uncertainty"] == us2["meta"]["uncertainty"] == other
+    assert us2["rows"][0]["miss_by_step"] == pytest.approx(us["miss_by_step"], rel=1e-6)
+    assert us2["rows"][0]["u_by_step"] != pytest.approx(us["u_by_step"], rel=1e-3)
+    with pytest.raises(SystemExit):  # not a kind of u
+        uncertainty_signal.main(us_argv + ["--uncertainty", "entropy"])
     with pytest.raises(SystemExit):  # the plan has 8 states: at most 7 steps of it
         uncertainty_signal.main(argv[:-1] + [str(us_out), "--steps", "8"])
     assert uncertainty_signal.rank_correlation(np.arange(5.0), np.arange(5.0) ** 3) == pytest.approx(1.0)
