@@ -18,6 +18,7 @@ of the episodes' steps that did not precede a fall. Writes episode_trace.json an
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -27,18 +28,18 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxplan.envs as envs
-from jaxplan.cli import positive_int, run_with_bar
+from jaxplan.cli import add_target_return_flag, positive_int, run_with_bar
 from jaxplan.envs.rollout import make_stepper
 from jaxplan.planners.build import load_models, planner_from_models
 from jaxplan.provenance import model_sha256, run_meta
 
 
 def trace(env_name: str, models, delta: float, episodes: int, steps: int, seed: int,
-          progress=None) -> dict[str, np.ndarray]:
-    """[steps, B] arrays u, replanned, age, active (at the step's start) and reward, from one EA rollout;
-    `progress(1)` after every step (`jaxplan.cli.run_with_bar`'s bar)."""
+          progress=None, target_return: float = 0.9) -> dict[str, np.ndarray]:
+    """[steps, B] arrays u, replanned, age, active (at the step's start) and reward, from one EA rollout
+    conditioned on `target_return`; `progress(1)` after every step (`jaxplan.cli.run_with_bar`'s bar)."""
     env = envs.make(env_name)
-    policy, params = planner_from_models(models, "ensemble_action", delta=delta)
+    policy, params = planner_from_models(models, "ensemble_action", delta=delta, target_return=target_return)
     start, advance = make_stepper(env, policy, 1)
     start, advance = jax.jit(start), jax.jit(advance)
     reset_key, run_key = jax.random.split(jax.random.PRNGKey(seed))  # make_rollout's, without repeats or padding
@@ -129,11 +130,13 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", default="out/episode_trace")
+    add_target_return_flag(p)
     args = p.parse_args(argv)
     if not args.delta >= 0:
         p.error(f"--delta must be >= 0, got {args.delta}")
     models = load_models(args.diffuser, args.ensemble, env=args.env)
-    tr = run_with_bar(trace, (args.env, models, args.delta, args.episodes, args.steps, args.seed), args.steps,
+    tr = run_with_bar(functools.partial(trace, target_return=args.target_return),
+                      (args.env, models, args.delta, args.episodes, args.steps, args.seed), args.steps,
                       "EA steps", not args.no_progress)
     score = envs.normalized_score(args.env, tr["returns"])
     summary = windows(tr, args.delta, args.window)

@@ -534,7 +534,8 @@ def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
 
 
 def test_target_return_flag_reaches_the_planner(dd_run, ens_run, tmp_path, monkeypatch):
-    """--target-return: evaluate.py and evaluate_grid.py hand it to planner_from_models; a non-finite one is a parse error."""
+    """--target-return: evaluate.py, evaluate_grid.py and episode_trace.py hand it to planner_from_models; a non-finite one is a parse error."""
+    import episode_trace
     import evaluate
     import evaluate_grid
 
@@ -549,15 +550,17 @@ def test_target_return_flag_reaches_the_planner(dd_run, ens_run, tmp_path, monke
 
     models = ["--env", "hopper", "--diffuser", dd_run[0], "--steps", "4", "--episodes", "1", "--out", str(tmp_path / "o")]
     runs = [(evaluate_grid, models + ["--ensemble", ens_run[0], "--grid", "1"]),
-            (evaluate, models + ["--ensemble-nll", ens_run[0], "--methods", "dd"])]
+            (evaluate, models + ["--ensemble-nll", ens_run[0], "--methods", "dd"]),
+            (episode_trace, ["--env", "hopper", "--diffuser", dd_run[0], "--ensemble", ens_run[0], "--delta", "0.1",
+                             "--steps", "4", "--episodes", "1", "--no-progress", "--out", str(tmp_path / "t")])]
     for module, argv in runs:
         monkeypatch.setattr(module, "planner_from_models", planner)
         for extra, want in (([], 0.9), (["--target-return", "0.55"], 0.55)):
             monkeypatch.setattr(sys, "argv", ["x", *argv, *extra])  # evaluate.main parses sys.argv
             with pytest.raises(Stop):
-                module.main(argv + extra) if module is evaluate_grid else module.main()
+                module.main(argv + extra) if module is not evaluate else module.main()
             assert seen[-1] == want
         monkeypatch.setattr(sys, "argv", ["x", *argv, "--target-return", "inf"])
         with pytest.raises(SystemExit):
-            module.main(argv + ["--target-return", "inf"]) if module is evaluate_grid else module.main()
-    assert seen == [0.9, 0.55, 0.9, 0.55]
+            module.main(argv + ["--target-return", "inf"]) if module is not evaluate else module.main()
+    assert seen == [0.9, 0.55] * 3
