@@ -8,7 +8,8 @@
 # hopper-medium runs from scratch), with the committed ensemble SIZE_ENS.
 # $OUT: summary.md (every grid's and evaluation's table), results.tar (their JSON, plots and logs).
 # Env: GRIDS, PAR (grid queues), DEADLINE, SIZES, SIZE_ENV, SIZE_DATASET, SIZE_ENS, SIZE_DELTA, SIZE_EPISODES,
-# SIZE_ARGS (more evaluate.py flags, e.g. "--target-return 0.6"), SIZE_TAG (suffix of its log and folder).
+# SIZE_ARGS (more evaluate.py flags, e.g. "--target-return 0.6"), SIZE_TAG (suffix of its log and folder),
+# GRID_ARGS (more evaluate_grid.py flags for every grid, e.g. "--target-return 0.7").
 set -u
 OUT=${OUT:-/tmp/out}; rm -rf /tmp/summary.md /tmp/grid /tmp/size /tmp/logs  # the first call's, already back
 mkdir -p "$OUT" /tmp/logs /tmp/grid /tmp/size
@@ -31,7 +32,7 @@ for (( q = 0; q < PAR; q++ )); do
       dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack  # carried
       [ -f "$dd" ] || dd=$A/$base/diffuser_dim32.msgpack
       [ -n "$tag" ] && [ "$dd" = $A/$base/diffuser_dim32.msgpack ] && { echo "grid $name: no tagged run dd_$name.msgpack, skipped" | tee -a /tmp/summary.md; continue; }
-      GTAG=$tag grid "$env" "$ds" "$dd" "$A/$base/ensemble_$head.msgpack" $(( DEADLINE - 30 ))
+      GTAG=$tag grid "$env" "$ds" "$dd" "$A/$base/ensemble_$head.msgpack" $(( DEADLINE - 30 )) ${GRID_ARGS:-}
     done ) &
   pids+=($!)
 done
