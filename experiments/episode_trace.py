@@ -18,7 +18,6 @@ of the episodes' steps that did not precede a fall. Writes episode_trace.json an
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import sys
@@ -35,7 +34,7 @@ from jaxplan.provenance import model_sha256, run_meta
 
 
 def trace(env_name: str, models, delta: float, episodes: int, steps: int, seed: int,
-          progress=None, target_return: float = 0.9) -> dict[str, np.ndarray]:
+          target_return: float = 0.9, progress=None) -> dict[str, np.ndarray]:
     """[steps, B] arrays u, replanned, age, active (at the step's start) and reward, from one EA rollout
     conditioned on `target_return`; `progress(1)` after every step (`jaxplan.cli.run_with_bar`'s bar)."""
     env = envs.make(env_name)
@@ -135,9 +134,8 @@ def main(argv=None) -> int:
     if not args.delta >= 0:
         p.error(f"--delta must be >= 0, got {args.delta}")
     models = load_models(args.diffuser, args.ensemble, env=args.env)
-    tr = run_with_bar(functools.partial(trace, target_return=args.target_return),
-                      (args.env, models, args.delta, args.episodes, args.steps, args.seed), args.steps,
-                      "EA steps", not args.no_progress)
+    tr = run_with_bar(trace, (args.env, models, args.delta, args.episodes, args.steps, args.seed, args.target_return),
+                      args.steps, "EA steps", not args.no_progress)
     score = envs.normalized_score(args.env, tr["returns"])
     summary = windows(tr, args.delta, args.window)
     row = {"lengths": tr["lengths"].tolist(), "normalized_returns": score.tolist(), "terminated": tr["terminated"].tolist(),

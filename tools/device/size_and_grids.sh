@@ -8,7 +8,6 @@
 # hopper-medium runs from scratch), with the committed ensemble SIZE_ENS.
 # $OUT: summary.md (every grid's and evaluation's table), results.tar (their JSON, plots and logs).
 # Env: GRIDS, PAR (grid queues), DEADLINE, SIZES, SIZE_ENV, SIZE_DATASET, SIZE_ENS, SIZE_DELTA, SIZE_EPISODES,
-# SIZE_ARGS (more evaluate.py flags, e.g. "--target-return 0.6"), SIZE_TAG (suffix of its log and folder),
 # GRID_ARGS (more evaluate_grid.py flags for every grid, e.g. "--target-return 0.7").
 set -u
 OUT=${OUT:-/tmp/out}; rm -rf /tmp/summary.md /tmp/grid /tmp/size /tmp/logs  # the first call's, already back
@@ -37,11 +36,11 @@ for (( q = 0; q < PAR; q++ )); do
   pids+=($!)
 done
 ( for dd in $SIZES; do  # one evaluation per diffuser, one after another
-    n=$(basename "$dd" .msgpack)${SIZE_TAG:+_$SIZE_TAG}; log=/tmp/logs/size_$n.log; t0=$(date +%s)
+    n=$(basename "$dd" .msgpack); log=/tmp/logs/size_$n.log; t0=$(date +%s)
     [ -f "$dd" ] && [ -f "$SIZE_ENS" ] || { echo "size $n: missing $dd or $SIZE_ENS, skipped" | tee -a /tmp/summary.md; continue; }
     XLA_PYTHON_CLIENT_MEM_FRACTION=$GFRAC stage $(( DEADLINE - 30 )) python3 experiments/evaluate.py --env "$SIZE_ENV" \
       --dataset-name "$SIZE_DATASET" --diffuser "$dd" --ensemble-nll "$SIZE_ENS" --delta-nll ${SIZE_DELTA:-0.05} \
-      --methods ${METHODS:-dd ea_nll} --episodes ${SIZE_EPISODES:-20} --no-progress --out /tmp/size/$n ${SIZE_ARGS:-} > "$log" 2>&1
+      --methods ${METHODS:-dd ea_nll} --episodes ${SIZE_EPISODES:-20} --no-progress --out /tmp/size/$n > "$log" 2>&1
     rc=$?
     { echo "### size $n rc=$rc in $(( $(date +%s) - t0 )) s (ended at $(( $(date +%s) - START )) s)"
       grep -v -i warp "$log" | tail -8; echo; } >> /tmp/summary.md
