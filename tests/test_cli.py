@@ -421,3 +421,50 @@ def test_ablation_subsets_are_distinct_seeded_and_start_with_the_first_members()
     assert row["return_se"] == pytest.approx(np.std([2.0, 6.0], ddof=1) / np.sqrt(2))  # over the subsets' means
     one = summarize(5, runs[:1], [np.array([1.0, 3.0])])
     assert one["return_se"] == pytest.approx(np.std([1.0, 3.0], ddof=1) / np.sqrt(2))  # one subset: over episodes
+
+
+def _grid_file(tmp_path, target, dd_val, ea, device="cpu", head="nll", **over):
+    """An evaluate_grid.py result at one target return: DD, EA rows [(delta, val return, val saved, rep return, rep saved)], Static."""
+    import json
+
+    def part(ret, saved):
+        return {"return_mean": ret, "return_se": 1.0, "saved_nfe": saved, "episodes": 10, "mean_episode_length": 900.0}
+
+    grid = [{"delta": 0.0, "validation": part(dd_val, 0.0), "reported": part(dd_val - 1, 0.0)}]
+    grid += [{"delta": d, "validation": part(vr, vs), "reported": part(rr, rs)} for d, vr, vs, rr, rs in ea]
+    grid.append({"delta": None, "validation": part(2.0, 0.98), "reported": part(1.0, 0.98)})
+    ok = [g for g in grid[1:-1] if g["validation"]["return_mean"] >= dd_val - 5] or grid[1:2]
+    rows = [{"method": f"ea_{head}", "delta": ok[-1]["delta"], **ok[-1]["reported"], "validation": ok[-1]["validation"]}]
+    args = {"env": "walker2d", "dataset_name": "medium-expert", "seed": 0, "validation_episodes": 10, "episodes": 50,
+            "steps": 1000, "target_return": target, **over}
+    meta = {"commit": "abc", "device": device, "args": args, "ensemble_head": head, "model_sha256": {"diffuser": "d", "ensemble": "e"}}
+    path = tmp_path / f"grid_{target}_{len(list(tmp_path.iterdir()))}.json"
+    path.write_text(json.dumps({"meta": meta, "rows": rows, "grid": grid}))
+    return str(path)
+
+
+def test_choose_target_return_picks_across_targets_on_validation_and_checks_its_inputs(tmp_path, capsys):
+    import json
+
+    import choose_target_return as ct
+
+    ref = _grid_file(tmp_path, 0.9, 80.0, [(0.01, 78.0, 0.12, 72.0, 0.12), (0.05, 40.0, 0.7, 38.0, 0.7)])
+    low = _grid_file(tmp_path, 0.7, 74.0, [(0.02, 79.0, 0.38, 79.0, 0.37), (0.05, 60.0, 0.75, 62.0, 0.77)], device="gpu")
+    out = tmp_path / "out"
+    assert ct.main([ref, low, "--out", str(out)]) == 0
+    res = json.loads((out / "choose_target_return.json").read_text())
+    assert (res["chosen"]["target_return"], res["chosen"]["delta"]) == (0.7, 0.02)  # 79 >= 80 - 5, and it saves most
+    assert res["chosen"]["reference_dd"]["reported"]["return_mean"] == 79.0 and res["chosen"]["device"] == "gpu"
+    assert res["goal"] == {"within_5_of_reference_dd": True, "saved_at_least_85": False}
+    assert [t["target_return"] for t in res["targets"]] == [0.9, 0.7] and (out / "choose_target_return.png").stat().st_size > 0
+    assert "goal not met (fails: saved_at_least_85)" in capsys.readouterr().out
+    strict = ct.main([ref, low, "--tolerance", "0.5", "--out", str(out)])  # nothing within 0.5: 0.9's own choice stands
+    res = json.loads((out / "choose_target_return.json").read_text())
+    assert strict == 0 and (res["chosen"]["target_return"], res["chosen"]["delta"]) == (0.9, 0.01)
+    for bad, match in ((["--reference-target", "0.8"], "no file at the reference target"),
+                       ([_grid_file(tmp_path, 0.6, 60.0, [(0.05, 50.0, 0.8, 50.0, 0.8)], head="mse")], "ensemble head"),
+                       ([_grid_file(tmp_path, 0.6, 60.0, [(0.05, 50.0, 0.8, 50.0, 0.8)], seed=3)], "seed"),
+                       ([_grid_file(tmp_path, 0.7, 60.0, [(0.05, 50.0, 0.8, 50.0, 0.8)])], "one file per target")):
+        with pytest.raises(SystemExit):
+            ct.main([ref, low, *bad, "--out", str(out)])
+        assert match in capsys.readouterr().err
