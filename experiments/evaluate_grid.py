@@ -38,15 +38,17 @@ from jaxplan.provenance import model_sha256, run_meta
 
 def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int,
              chunk_steps: int | None = None, progress: bool = False,
-             chunk_fractions: tuple[float, ...] | None = None, **denoiser) -> dict[str, np.ndarray]:
-    """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes].
+             chunk_fractions: tuple[float, ...] | None = None, target_returns: list[float] | None = None,
+             **denoiser) -> dict[str, np.ndarray]:
+    """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes]
+    ([T, G, episodes] with `target_returns`: every (target, delta) pair, still one batch).
 
-    `denoiser`: `conv_impl` / `sample_dtype` for `planner_from_models`."""
+    `denoiser`: `conv_impl` / `sample_dtype` / `target_return` for `planner_from_models`."""
     policy, params = planner_from_models(models, "ensemble_action", chunk_fractions=chunk_fractions, **denoiser)
     run = functools.partial(grid_rollout, envs.make(env_name), policy, params, deltas, episodes, steps, seed,
-                            chunk_steps=chunk_steps)
+                            chunk_steps=chunk_steps, target_returns=None if target_returns is None else np.asarray(target_returns))
     res = run_with_bar(run, (), steps, "rollout", progress, log_lines=True)
-    shape = (len(deltas), episodes)
+    shape = (len(deltas), episodes) if target_returns is None else (len(target_returns), len(deltas), episodes)
     ps = res.policy_state
     return {
         "score": np.asarray(envs.normalized_score(env_name, np.asarray(res.returns))).reshape(shape),
@@ -119,6 +121,41 @@ def plot(deltas: np.ndarray, val: list[dict], rep: list[dict], chosen: dict, pat
     plt.close(fig)
 
 
+def write_grid(out: dict, deltas: np.ndarray, args: argparse.Namespace, head: str, wall: float, batch: int,
+               folder: str, target: float, **extra) -> None:
+    """One target's rows (validation choice, reported figures), whole grid, meta and plot into `folder`; prints its table."""
+    v, r = args.validation_episodes, args.episodes
+    val = [summarize(out, i, slice(0, v)) for i in range(len(deltas))]
+    rep = [summarize(out, i, slice(v, v + r)) for i in range(len(deltas))]
+    ea, cal = choose(deltas, val, args.tolerance, args.target_saved)
+    picks = {"dd": 0, "static": len(deltas) - 1, f"ea_{head}": ea, "ea_calibrated": cal}
+    common = {"env": args.env, "dataset": args.dataset_name, "seed": args.seed, "validation_episodes": v,
+              "wall_seconds_whole_grid_incl_compile": wall}
+    calibration = {"ea_calibrated": calibration_rule(val[cal], args.target_saved),
+                   f"ea_{head}": {"rule": f"largest grid delta with validation return within {args.tolerance} of DD's"}}
+    rows = []
+    for method, i in picks.items():
+        rows.append({**common, "method": method, "delta": None if method == "static" else float(deltas[i]), **rep[i],
+                     "validation": val[i], "calibration": calibration.get(method)})
+    grid_rows = [{"delta": None if not np.isfinite(d) else float(d), "validation": val[i], "reported": rep[i]}
+                 for i, d in enumerate(deltas)]
+    os.makedirs(folder, exist_ok=True)
+    meta = run_meta(args={**vars(args), "target_return": target}, model_sha256=model_sha256(diffuser=args.diffuser, ensemble=args.ensemble),
+                    ensemble_head=head, denoiser_rows=out["denoiser_rows"], sampler_calls=out["sampler_calls"], batch=batch, **extra)
+    meta["args"][f"ensemble_{head}"] = args.ensemble  # make_table1.py reads the ensemble's manifest from here
+    with open(os.path.join(folder, "evaluate.json"), "w") as f:
+        json.dump({"meta": meta, "rows": rows, "grid": grid_rows}, f, indent=1)
+    title = f"{args.env} {args.dataset_name} ({head.upper()} ensemble, target return {target:g}): {v} validation + {r} reported episodes"
+    plot(deltas, val, rep, {k: i for k, i in picks.items() if k not in ("dd", "static")}, os.path.join(folder, "grid.png"), title)
+    print(f"target return {target:g}:")
+    print("| method | delta | return (reported) | saved NFE | validation return | validation saved |")
+    print("|---|---|---|---|---|---|")
+    for row in rows:
+        d = "inf" if row["delta"] is None else f"{row['delta']:g}"
+        print(f"| {row['method']} | {d} | {row['return_mean']:.1f} +- {row['return_se']:.1f} | {row['saved_nfe']:.1%} | "
+              f"{row['validation']['return_mean']:.1f} | {row['validation']['saved_nfe']:.1%} |")
+
+
 def main(argv=None) -> int:
     """Runs the grid, chooses on validation, writes evaluate.json / grid.png and prints the rows."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -142,6 +179,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/evaluate_grid")
     add_denoiser_flags(ap)
     add_target_return_flag(ap)
+    ap.add_argument("--target-returns", type=float, nargs="+", default=None,
+                    help="several return conditions in the same batch (every target x every delta, the same episodes): "
+                         "one result folder each (OUT/target<T>/), and, with 0.9 among them, the target chosen with delta "
+                         "on validation (choose_target_return.py's rule, into OUT); --target-return is then ignored")
     args = ap.parse_args(argv)
     grid = np.unique(np.asarray(args.grid, np.float64))
     if (grid <= 0).any() or not np.isfinite(grid).all():
@@ -150,47 +191,40 @@ def main(argv=None) -> int:
         ap.error(f"argument --target-saved: must be in [0, 1], got {args.target_saved}")
     if args.chunk_fractions and not all(0 < f <= 1 for f in args.chunk_fractions):
         ap.error(f"argument --chunk-fractions: fractions must be in (0, 1], got {args.chunk_fractions}")
+    targets = None
+    if args.target_returns:
+        targets = sorted(set(args.target_returns), reverse=True)
+        if len(targets) != len(args.target_returns):
+            ap.error(f"argument --target-returns: each target once, got {args.target_returns}")
     models = load_models(args.diffuser, args.ensemble, args.env)
     head = models.ensemble_config.ensemble_config.head
     deltas = np.concatenate([[0.0], grid, [np.inf]])
     v, r = args.validation_episodes, args.episodes
-    print(f"{args.env} {args.dataset_name}: {len(deltas)} thresholds x ({v} validation + {r} reported) episodes, "
+    what = f"{len(deltas)} thresholds" + (f" x {len(targets)} target returns" if targets else "")
+    print(f"{args.env} {args.dataset_name}: {what} x ({v} validation + {r} reported) episodes, "
           f"{args.steps} steps, as one batch in jitted pieces of {args.chunk_steps} steps (the first compiles)", flush=True)
     t0 = time.perf_counter()
     out = run_grid(args.env, models, deltas, v + r, args.steps, args.seed, args.chunk_steps, not args.no_progress,
-                   tuple(args.chunk_fractions) if args.chunk_fractions else None, target_return=args.target_return,
-                   **denoiser_options(args))
+                   tuple(args.chunk_fractions) if args.chunk_fractions else None, target_returns=targets,
+                   target_return=args.target_return, **denoiser_options(args))
     wall = time.perf_counter() - t0
-    val = [summarize(out, i, slice(0, v)) for i in range(len(deltas))]
-    rep = [summarize(out, i, slice(v, v + r)) for i in range(len(deltas))]
-    ea, cal = choose(deltas, val, args.tolerance, args.target_saved)
-    picks = {"dd": 0, "static": len(deltas) - 1, f"ea_{head}": ea, "ea_calibrated": cal}
-    common = {"env": args.env, "dataset": args.dataset_name, "seed": args.seed, "validation_episodes": v,
-              "wall_seconds_whole_grid_incl_compile": wall}
-    calibration = {"ea_calibrated": calibration_rule(val[cal], args.target_saved),
-                   f"ea_{head}": {"rule": f"largest grid delta with validation return within {args.tolerance} of DD's"}}
-    rows = []
-    for method, i in picks.items():
-        rows.append({**common, "method": method, "delta": None if method == "static" else float(deltas[i]), **rep[i],
-                     "validation": val[i], "calibration": calibration.get(method)})
-    grid_rows = [{"delta": None if not np.isfinite(d) else float(d), "validation": val[i], "reported": rep[i]}
-                 for i, d in enumerate(deltas)]
-    os.makedirs(args.out, exist_ok=True)
-    meta = run_meta(args=vars(args), model_sha256=model_sha256(diffuser=args.diffuser, ensemble=args.ensemble), ensemble_head=head, denoiser_rows=out["denoiser_rows"],
-                    sampler_calls=out["sampler_calls"], batch=int(len(deltas) * (v + r)))
-    args_ = meta["args"]
-    args_[f"ensemble_{head}"] = args.ensemble  # make_table1.py reads the ensemble's manifest from here
-    with open(os.path.join(args.out, "evaluate.json"), "w") as f:
-        json.dump({"meta": meta, "rows": rows, "grid": grid_rows}, f, indent=1)
-    title = f"{args.env} {args.dataset_name} ({head.upper()} ensemble): {v} validation + {r} reported episodes"
-    plot(deltas, val, rep, {k: i for k, i in picks.items() if k not in ("dd", "static")}, os.path.join(args.out, "grid.png"), title)
-    print(f"{len(deltas)} thresholds x {v + r} episodes in one batch: {wall:.0f} s incl. compile")
-    print("| method | delta | return (reported) | saved NFE | validation return | validation saved |")
-    print("|---|---|---|---|---|---|")
-    for row in rows:
-        d = "inf" if row["delta"] is None else f"{row['delta']:g}"
-        print(f"| {row['method']} | {d} | {row['return_mean']:.1f} +- {row['return_se']:.1f} | {row['saved_nfe']:.1%} | "
-              f"{row['validation']['return_mean']:.1f} | {row['validation']['saved_nfe']:.1%} |")
+    batch = int(len(deltas) * (v + r) * (len(targets) if targets else 1))
+    print(f"{what} x {v + r} episodes in one batch: {wall:.0f} s incl. compile")
+    if targets is None:
+        write_grid(out, deltas, args, head, wall, batch, args.out, args.target_return)
+        return 0
+    files = []
+    for k, target in enumerate(targets):
+        part = {key: (val[k] if key in ("score", "replans", "steps") else val) for key, val in out.items()}
+        folder = os.path.join(args.out, f"target{target:g}")
+        write_grid(part, deltas, args, head, wall, batch, folder, target, target_returns=targets)
+        files.append(os.path.join(folder, "evaluate.json"))
+    if 0.9 in targets:  # the paper's target is the reference: choose the target with delta on validation
+        import choose_target_return
+
+        choose_target_return.main(files + ["--tolerance", str(args.tolerance), "--out", args.out])
+    else:
+        print("no target 0.9 (the paper's) among --target-returns: the target is not chosen (choose_target_return.py needs a reference)")
     return 0
 
 

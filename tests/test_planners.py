@@ -103,6 +103,26 @@ def test_compaction_equals_full_batch(runs):
     assert int(b.policy_state.sampler_rows) >= int(np.sum(b.policy_state.replans))
 
 
+def test_per_episode_target_returns_plan_as_the_configs_do(parts, runs):
+    """PlannerParams.target_return [B]: each episode plans as a planner configured with its own target (one batch)."""
+    env, sample, ecfg, params = parts
+    deltas = jnp.array([0.0, 0.0, jnp.inf, jnp.inf, 0.02, 0.02, 0.2, 0.2])  # as runs["ea"] (target 0.9)
+    targets = np.array([0.3, 0.3, 0.9, 0.9, 0.3, 0.3, 0.9, 0.9], np.float32)
+
+    def run(target, params_):
+        cfg = PlannerConfig(method="ensemble_action", horizon=H, nfe_per_plan=2 * K, chunk_fractions=(1.0,), target_return=target)
+        return envs.make_rollout(env, make_planner(sample, ecfg, cfg), T, keep_trajectory=True)(jax.random.PRNGKey(42), B, params_)
+
+    low = run(0.3, params._replace(delta=deltas))
+    mixed = run(0.9, params._replace(delta=deltas, target_return=jnp.asarray(targets)))  # the config's 0.9 is overridden
+    high = runs["ea"]
+    assert not np.allclose(low.trajectory["actions"][:, :2], high.trajectory["actions"][:, :2], atol=1e-3)  # the target matters
+    for i, t in enumerate(targets):
+        ref = low if t == 0.3 else high
+        np.testing.assert_array_equal(mixed.policy_state.replans[i], ref.policy_state.replans[i])
+        np.testing.assert_allclose(mixed.trajectory["actions"][:, i], ref.trajectory["actions"][:, i], atol=1e-4)
+
+
 def test_single_member_always_replans(parts):
     res = _run(parts, "ensemble_action", delta=1e9, members=1)
     np.testing.assert_array_equal(res.policy_state.replans, T)

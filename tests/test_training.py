@@ -531,6 +531,20 @@ def test_evaluate_grid_script_end_to_end(dd_run, ens_run, tmp_path):
         with pytest.raises(SystemExit):
             evaluate_grid.main(argv[:bad_out] + [str(tmp_path / "bad")] + argv[bad_out + 1:] + bad)
     assert not (tmp_path / "bad").exists()
+    # Two return conditions in one batch: a folder per target, the 0.9 one the same episodes as the run above.
+    multi = tmp_path / "multi"
+    assert evaluate_grid.main(argv[:bad_out] + [str(multi)] + argv[bad_out + 1:] + ["--target-returns", "0.5", "0.9"]) == 0
+    at = {t: json.loads((multi / f"target{t}" / "evaluate.json").read_text()) for t in ("0.9", "0.5")}
+    assert [at[t]["meta"]["args"]["target_return"] for t in ("0.9", "0.5")] == [0.9, 0.5]
+    assert at["0.9"]["meta"]["batch"] == 2 * 4 * (v + r) and at["0.9"]["meta"]["target_returns"] == [0.9, 0.5]
+    for a, b in zip(at["0.9"]["grid"], data["grid"]):
+        assert a["delta"] == b["delta"]
+        assert a["reported"]["return_mean"] == pytest.approx(b["reported"]["return_mean"], rel=1e-4, abs=1e-3)
+        assert a["reported"]["saved_nfe"] == b["reported"]["saved_nfe"]
+    chosen = json.loads((multi / "choose_target_return.json").read_text())["chosen"]
+    assert chosen["target_return"] in (0.9, 0.5) and (multi / "choose_target_return.png").stat().st_size > 0
+    with pytest.raises(SystemExit):
+        evaluate_grid.main(argv + ["--target-returns", "0.9", "0.9"])
 
 
 def test_target_return_flag_reaches_the_planner(dd_run, ens_run, tmp_path, monkeypatch):

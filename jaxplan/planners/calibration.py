@@ -39,19 +39,28 @@ def pick_delta(deltas: np.ndarray, saved: np.ndarray, target_saved: float) -> fl
 
 
 def grid_rollout(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int,
-                 chunk_steps: int | None = None, progress=None):
+                 chunk_steps: int | None = None, progress=None, target_returns: np.ndarray | None = None):
     """The RolloutResult of the same `episodes_per_delta` episodes under every threshold of `grid`, one batch
     (grid-major: episode j of threshold i is row i * episodes_per_delta + j); `chunk_steps` and `progress`
-    as `make_rollout`'s (pieces that report, and stop once every episode ended)."""
+    as `make_rollout`'s (pieces that report, and stop once every episode ended). With `target_returns`
+    (an Ensemble Action planner reading `params.target_return`), every (target, threshold) pair: row
+    (t * len(grid) + i) * episodes_per_delta + j, still the same episodes throughout."""
     import jax
     import jax.numpy as jnp
 
     from jaxplan.envs.rollout import make_rollout
 
-    deltas = jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta)
-    # Every threshold runs the same episodes (initial states and keys): differences are the threshold's.
+    n_targets = 1 if target_returns is None else len(target_returns)
+    rows = len(grid) * episodes_per_delta
+    deltas = jnp.tile(jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta), n_targets)
+    params = params._replace(delta=deltas)
+    if target_returns is not None:
+        if np.ndim(target_returns) != 1 or len(target_returns) == 0:
+            raise ValueError(f"target_returns must be a non-empty 1-D array, got {target_returns!r}")
+        params = params._replace(target_return=jnp.repeat(jnp.asarray(target_returns, jnp.float32), rows))
+    # Every (target, threshold) runs the same episodes (initial states and keys): differences are theirs.
     run = make_rollout(env, policy, steps, chunk_steps=chunk_steps)
-    return run(jax.random.PRNGKey(seed), int(deltas.shape[0]), params._replace(delta=deltas), repeats=len(grid), progress=progress)
+    return run(jax.random.PRNGKey(seed), int(deltas.shape[0]), params, repeats=n_targets * len(grid), progress=progress)
 
 
 def rollout_over_grid(env, policy, params, grid: np.ndarray, episodes_per_delta: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -26,10 +26,10 @@ def chunk_sizes_for(batch: int, fractions: Sequence[float]) -> tuple[int, ...]:
 
 
 def sample_where_needed(
-    sample_fn: Callable[[jax.Array, jax.Array], jax.Array],
+    sample_fn: Callable[[jax.Array, Any], jax.Array],
     need: jax.Array,
     keys: jax.Array,
-    inputs: jax.Array,
+    inputs: Any,
     current: jax.Array,
     chunk_sizes: Sequence[int],
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -40,7 +40,8 @@ def sample_where_needed(
         each row depending on its own key only.
       need: [B] bool, which rows to (re)sample.
       keys: [B] per-row PRNG keys.
-      inputs: [B, ...] sampler inputs (e.g. normalised observations).
+      inputs: [B, ...] sampler inputs (e.g. normalised observations), or a pytree of such arrays
+        (e.g. observations and per-row return conditions), gathered row by row alike.
       current: [B, ...] the present outputs, kept where need is False.
       chunk_sizes: ascending static sub-batch sizes.
     Returns:
@@ -76,7 +77,7 @@ def sample_where_needed(
             idx = jax.lax.dynamic_slice(order, (start,), (c,))
             valid = idx < b
             safe = jnp.where(valid, idx, 0)
-            sub = sample_fn(keys[safe], inputs[safe])
+            sub = sample_fn(keys[safe], jax.tree.map(lambda x: x[safe], inputs))
             # Rows past n (padding) are dropped by the out-of-range index b.
             return out.at[jnp.where(valid, idx, b)].set(sub.astype(out.dtype), mode="drop")
 

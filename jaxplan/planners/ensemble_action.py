@@ -11,7 +11,8 @@ All three are one algorithm with a different replanning rule (METHOD.md §2):
 The ensemble always sees the *real* current observation and the plan's next state. The
 first action of a fresh plan is always executed. Each episode carries its own delta, so a
 threshold sweep is one batch, and may carry its own member mask (`PlannerParams.members`), so an
-ensemble-size ablation is one batch too. Plans are sampled only for the episodes that need one
+ensemble-size ablation is one batch too, and its own return condition (`PlannerParams.target_return`),
+so a grid over (target return, delta) is one batch as well. Plans are sampled only for the episodes that need one
 (`compaction.sample_where_needed`), so compute follows the replanning decision.
 """
 
@@ -69,6 +70,10 @@ class PlannerParams(NamedTuple):
     # ensemble-size ablation). A row with one member always replans (M = 1). A [B, M] array may be
     # shorter than a padded batch.
     members: Any = None
+    # Return condition(s) overriding `PlannerConfig.target_return` (scalar or [B]): one compiled
+    # rollout serves several conditions, e.g. a grid of (target return, delta). A [B] array may be
+    # shorter than a padded batch.
+    target_return: Any = None
 
 
 @struct.dataclass
@@ -168,9 +173,13 @@ def make_planner(
                 need = need | (active & (jnp.sum(mask != 0, axis=-1) <= 1))  # a one-member row always replans
 
         dn = params.diffuser_normalizer
+        # The sampler's per-row inputs: the observation, and the return condition when it is per episode.
+        per_target = params.target_return is not None
+        inputs = (obs, _per_episode(params.target_return, b)) if per_target else obs
 
-        def sample_rows(keys, obs_rows):
-            plan = sample_fn(params.unet, keys, dn.normalize(obs_rows), config.target_return)
+        def sample_rows(keys, rows):
+            obs_rows, target = rows if per_target else (rows, config.target_return)
+            plan = sample_fn(params.unet, keys, dn.normalize(obs_rows), target)
             return dn.unnormalize(plan)
 
         if b == 1 and not always and config.method == "ensemble_action":
@@ -180,7 +189,7 @@ def make_planner(
             one, zero = jnp.ones((), jnp.int32), jnp.zeros((), jnp.int32)
 
             def replan(_):
-                plan = sample_rows(rng, obs).astype(st.plan.dtype)
+                plan = sample_rows(rng, inputs).astype(st.plan.dtype)
                 index = jnp.ones_like(st.index)
                 return (plan, index, *act(plan, index), one, one)
 
@@ -190,7 +199,7 @@ def make_planner(
             plan, index, action, u, calls, rows = jax.lax.cond(need[0], replan, keep, None)
         else:
             plan, calls, rows = sample_where_needed(
-                sample_rows, need, rng, obs, st.plan, chunk_sizes_for(b, config.chunk_fractions)
+                sample_rows, need, rng, inputs, st.plan, chunk_sizes_for(b, config.chunk_fractions)
             )
             index = jnp.where(need, 1, st.index)
             action, u = act(plan, index)

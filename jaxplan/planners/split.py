@@ -70,6 +70,8 @@ def run_split_episode(
         raise ValueError(f"a split episode takes one scalar threshold, got shape {np.shape(delta)}")
     if params.members is not None:
         raise ValueError("a split episode decides with the whole ensemble: pick members with params.ensemble, not params.members")
+    if params.target_return is not None:
+        raise ValueError("a split episode plans at its PlannerConfig's target_return: build the split planner with that config, not params.target_return")
     h = planner.config.horizon
     on_cpu = lambda x: jax.device_put(x, planner.decide_device)  # noqa: E731
     on_acc = lambda x: jax.device_put(x, planner.plan_device)  # noqa: E731

@@ -3,7 +3,7 @@
 # validation and R reported episodes per threshold, default 10 / 50; sampler sizes CHUNKS) cut to
 # min(CAP, what is left), with XLA_PYTHON_CLIENT_MEM_FRACTION=GFRAC so that several run side by side on
 # one GPU; its log in /tmp/logs/grid_ENV-DS_HEAD.log, its folder /tmp/grid/ENV-DS_HEAD, its table
-# appended to /tmp/summary.md. GTAG (e.g. the tag of a tagged training run) makes those ENV-DS_GTAG_HEAD.
+# appended to /tmp/summary.md (every table: ARGS may hold --target-returns, one table per target). GTAG (e.g. the tag of a tagged training run) makes those ENV-DS_GTAG_HEAD.
 GRID_NLL=${GRID_NLL:-0.01 0.02 0.05 0.1 0.2 0.5}
 GRID_MSE=${GRID_MSE:-0.002 0.005 0.01 0.02 0.05 0.1}
 CHUNKS=${CHUNKS:-0.125 0.5 1}
@@ -18,6 +18,6 @@ grid() {
     --chunk-fractions $CHUNKS --no-progress --out "$dir" "$@" > "$log" 2>&1
   rc=$?
   { echo "### grid $n $head rc=$rc in $(( $(date +%s) - t0 )) s (ended at $(( $(date +%s) - START )) s)"
-    grep -v -i warp "$log" | tail -9; echo; } >> /tmp/summary.md
+    if [ $rc = 0 ]; then grep -v -i warp "$log" | sed -n '/in one batch/,$p'; else grep -v -i warp "$log" | tail -9; fi; echo; } >> /tmp/summary.md
   echo "grid $n $head rc=$rc in $(( $(date +%s) - t0 )) s"
 }
