@@ -15,6 +15,10 @@ The rows (dd, static, ea_<head>, ea_calibrated) come from the reported episodes,
 evaluate.json schema (so make_table1.py merges them), with the whole grid beside them, a plot,
 and a printed table. One compiled program instead of evaluate.py's one per method and per validation run;
 the price is that the wall-clock is the whole grid's, not a method's (timing.py times methods).
+--target-returns T1 T2 ... puts every (return condition, threshold) pair in the same batch, on the same
+episodes (each episode carries its own condition): one folder per target (OUT/target<T>/, each the
+one-target schema), and with the paper's 0.9 among them the target chosen with delta on validation
+(`choose_target_return.py`, into OUT), a departure from the paper's fixed 0.9.
 """
 
 from __future__ import annotations
