@@ -27,7 +27,7 @@ import sys
 
 import numpy as np
 
-from jaxplan.planners.calibration import pick_condition_by_return
+from jaxplan.planners.calibration import pick_most_saved_by_return
 from jaxplan.provenance import run_meta
 
 SAME = ("env", "dataset_name", "seed", "validation_episodes", "episodes", "steps")  # meta args every file must share
@@ -71,10 +71,10 @@ def choose(grids: list[dict], reference_target: float, tolerance: float) -> dict
     if ref_dd["delta"] != 0.0:
         raise ValueError(f"{ref['path']}: the grid's first row is not DD (delta 0)")
     cands = [(g, r) for g in grids for r in g["grid"] if r["delta"] not in (None, 0.0)]  # EA rows: 0 < delta < inf
-    i = pick_condition_by_return(np.array([g["target_return"] for g, _ in cands]), np.array([r["delta"] for _, r in cands]),
-                                 np.array([r["validation"]["return_mean"] for _, r in cands]),
-                                 np.array([r["validation"]["saved_nfe"] for _, r in cands]),
-                                 ref_dd["validation"]["return_mean"], tolerance)
+    i = pick_most_saved_by_return(np.array([r["delta"] for _, r in cands]),
+                                  np.array([r["validation"]["return_mean"] for _, r in cands]),
+                                  np.array([r["validation"]["saved_nfe"] for _, r in cands]),
+                                  ref_dd["validation"]["return_mean"], tolerance)
     head = ref["head"]
     if i >= 0:
         g, r = cands[i]

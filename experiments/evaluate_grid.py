@@ -126,7 +126,7 @@ def plot(deltas: np.ndarray, val: list[dict], rep: list[dict], chosen: dict, pat
 
 
 def write_grid(out: dict, deltas: np.ndarray, args: argparse.Namespace, head: str, wall: float, batch: int,
-               folder: str, target: float, **extra) -> None:
+               folder: str, target: float, shas: dict, **extra) -> None:
     """One target's rows (validation choice, reported figures), whole grid, meta and plot into `folder`; prints its table."""
     v, r = args.validation_episodes, args.episodes
     val = [summarize(out, i, slice(0, v)) for i in range(len(deltas))]
@@ -144,7 +144,7 @@ def write_grid(out: dict, deltas: np.ndarray, args: argparse.Namespace, head: st
     grid_rows = [{"delta": None if not np.isfinite(d) else float(d), "validation": val[i], "reported": rep[i]}
                  for i, d in enumerate(deltas)]
     os.makedirs(folder, exist_ok=True)
-    meta = run_meta(args={**vars(args), "target_return": target}, model_sha256=model_sha256(diffuser=args.diffuser, ensemble=args.ensemble),
+    meta = run_meta(args={**vars(args), "target_return": target}, model_sha256=shas,
                     ensemble_head=head, denoiser_rows=out["denoiser_rows"], sampler_calls=out["sampler_calls"], batch=batch, **extra)
     meta["args"][f"ensemble_{head}"] = args.ensemble  # make_table1.py reads the ensemble's manifest from here
     with open(os.path.join(folder, "evaluate.json"), "w") as f:
@@ -214,14 +214,15 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     batch = int(len(deltas) * (v + r) * (len(targets) if targets else 1))
     print(f"{what} x {v + r} episodes in one batch: {wall:.0f} s incl. compile")
+    shas = model_sha256(diffuser=args.diffuser, ensemble=args.ensemble)  # once, whatever the number of targets
     if targets is None:
-        write_grid(out, deltas, args, head, wall, batch, args.out, args.target_return)
+        write_grid(out, deltas, args, head, wall, batch, args.out, args.target_return, shas)
         return 0
     files = []
     for k, target in enumerate(targets):
         part = {key: (val[k] if key in ("score", "replans", "steps") else val) for key, val in out.items()}
         folder = os.path.join(args.out, f"target{target:g}")
-        write_grid(part, deltas, args, head, wall, batch, folder, target, target_returns=targets)
+        write_grid(part, deltas, args, head, wall, batch, folder, target, shas, target_returns=targets)
         files.append(os.path.join(folder, "evaluate.json"))
     if 0.9 in targets:  # the paper's target is the reference: choose the target with delta on validation
         import choose_target_return

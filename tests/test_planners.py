@@ -280,22 +280,21 @@ def test_pick_delta_by_return_takes_the_largest_threshold_within_tolerance():
         pick_delta_by_return(d, r[:2], 20.0)
 
 
-def test_pick_condition_by_return_saves_most_within_tolerance_across_conditions():
-    from jaxplan.planners.calibration import pick_condition_by_return
+def test_pick_most_saved_by_return_saves_most_within_tolerance_across_conditions():
+    from jaxplan.planners.calibration import pick_most_saved_by_return
 
-    t = np.array([0.9, 0.9, 0.7, 0.7, 0.6])
-    d = np.array([0.01, 0.05, 0.01, 0.05, 0.05])
+    d = np.array([0.01, 0.05, 0.01, 0.05, 0.05])  # pairs at conditions 0.9, 0.9, 0.7, 0.7, 0.6
     r = np.array([74.0, 40.0, 76.0, 71.0, 60.0])
     s = np.array([0.1, 0.7, 0.1, 0.75, 0.8])
-    assert pick_condition_by_return(t, d, r, s, 75.0, 5.0) == 3  # most saved of those at >= 70
-    assert pick_condition_by_return(t, d, r, s, 75.0, 1.0) == 2  # 74 and 76 pass, tie on saved: the higher return
-    assert pick_condition_by_return(t, d, r, s, 75.0, 100.0) == 4
-    assert pick_condition_by_return(t[:2], np.array([0.02, 0.01]), np.array([70.0] * 2), np.array([0.5] * 2), 70.0) == 1  # tie: lower delta
-    assert pick_condition_by_return(t, d, r, s, 90.0, 5.0) == -1  # none within: the caller keeps its reference's choice
+    assert pick_most_saved_by_return(d, r, s, 75.0, 5.0) == 3  # most saved of those at >= 70
+    assert pick_most_saved_by_return(d, r, s, 75.0, 1.0) == 2  # 74 and 76 pass, tie on saved: the higher return
+    assert pick_most_saved_by_return(d, r, s, 75.0, 100.0) == 4
+    assert pick_most_saved_by_return(np.array([0.02, 0.01]), np.array([70.0] * 2), np.array([0.5] * 2), 70.0) == 1  # tie: lower delta
+    assert pick_most_saved_by_return(d, r, s, 90.0, 5.0) == -1  # none within: the caller keeps its reference's choice
     with pytest.raises(ValueError, match="tolerance"):
-        pick_condition_by_return(t, d, r, s, 75.0, -1.0)
+        pick_most_saved_by_return(d, r, s, 75.0, -1.0)
     with pytest.raises(ValueError, match="one shape"):
-        pick_condition_by_return(t, d[:2], r, s, 75.0)
+        pick_most_saved_by_return(d[:2], r, s, 75.0)
 
 
 def test_select_by_rollout_uses_dd_on_validation_seeds_as_the_reference(parts):

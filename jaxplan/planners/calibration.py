@@ -110,17 +110,17 @@ def pick_delta_by_return(deltas: np.ndarray, returns: np.ndarray, reference: flo
     return float(deltas[ok].max()) if ok.any() else float(deltas.min())
 
 
-def pick_condition_by_return(conditions: np.ndarray, deltas: np.ndarray, returns: np.ndarray, saved: np.ndarray,
-                             reference: float, tolerance: float = 5.0) -> int:
-    """Index of the (condition, threshold) pair that saves the most NFE while its validation return stays within
-    `tolerance` of `reference` (DD's at the paper's condition); ties go to the higher return, then the lower
-    threshold. None within it: -1 (the caller keeps the reference condition's own choice)."""
-    arrays = [np.asarray(a, np.float64) for a in (conditions, deltas, returns, saved)]
+def pick_most_saved_by_return(deltas: np.ndarray, returns: np.ndarray, saved: np.ndarray, reference: float,
+                              tolerance: float = 5.0) -> int:
+    """Index of the candidate (e.g. a (return condition, threshold) pair) that saves the most NFE while its
+    validation return stays within `tolerance` of `reference` (DD's at the paper's condition); ties go to the
+    higher return, then the lower threshold. None within it: -1 (the caller keeps its reference's own choice)."""
+    arrays = [np.asarray(a, np.float64) for a in (deltas, returns, saved)]
     if any(a.shape != arrays[0].shape for a in arrays) or arrays[0].ndim != 1 or arrays[0].size == 0:
-        raise ValueError("conditions, deltas, returns and saved must be non-empty 1-D arrays of one shape")
+        raise ValueError("deltas, returns and saved must be non-empty 1-D arrays of one shape")
     if tolerance < 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance}")
-    _, deltas, returns, saved = arrays
+    deltas, returns, saved = arrays
     ok = np.flatnonzero(returns >= reference - tolerance)
     if ok.size == 0:
         return -1
