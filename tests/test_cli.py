@@ -468,3 +468,38 @@ def test_choose_target_return_picks_across_targets_on_validation_and_checks_its_
         with pytest.raises(SystemExit):
             ct.main([ref, low, *bad, "--out", str(out)])
         assert match in capsys.readouterr().err
+
+
+def test_make_target_table_gathers_the_choices_beside_dd_at_0_9_and_checks_its_inputs(tmp_path, capsys):
+    import json
+
+    import choose_target_return as ct
+    import make_target_table as mt
+
+    ref = _grid_file(tmp_path, 0.9, 80.0, [(0.01, 78.0, 0.12, 72.0, 0.12), (0.05, 40.0, 0.9, 38.0, 0.9)])
+    low = _grid_file(tmp_path, 0.7, 74.0, [(0.02, 79.0, 0.88, 76.0, 0.87), (0.05, 60.0, 0.95, 62.0, 0.96)], device="gpu")
+    nll, mse = tmp_path / "nll", tmp_path / "mse"
+    assert ct.main([ref, low, "--out", str(nll)]) == 0
+    ref_m = _grid_file(tmp_path, 0.9, 70.0, [(0.01, 69.0, 0.9, 68.0, 0.9)], head="mse")
+    assert ct.main([ref_m, _grid_file(tmp_path, 0.7, 60.0, [(0.01, 50.0, 0.95, 50.0, 0.95)], head="mse"), "--out", str(mse)]) == 0
+    files = [str(nll / "choose_target_return.json"), str(mse / "choose_target_return.json")]
+    out = tmp_path / "t" / "table.json"
+    assert mt.main([*files, "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    nll_rows = [r for r in rows if r["head"] == "nll"]
+    assert [(r["method"], r["target_return"]) for r in nll_rows] == [("dd", 0.9), ("dd", 0.7), ("ea_nll", 0.7)]
+    dd09, dd07, ea = nll_rows
+    assert (dd09["return_mean"], dd07["return_mean"], dd07["device"]) == (79.0, 73.0, "gpu")  # reported = validation - 1
+    assert (ea["delta"], ea["return_mean"], ea["saved_nfe"]) == (0.02, 76.0, 0.87)
+    assert ea["goal"] == {"vs_dd_at_0.9": True, "vs_dd_at_chosen_target": True}  # 76 >= 79 - 5, 87% saved
+    mse_rows = [r for r in rows if r["head"] == "mse"]  # 0.7's 50 is not within 5 of 69: 0.9's own choice stands
+    assert [(r["method"], r["target_return"]) for r in mse_rows] == [("dd", 0.9), ("ea_mse", 0.9)]
+    assert (out.parent / "table.png").stat().st_size > 10_000
+    printed = capsys.readouterr().out
+    assert "| walker2d medium-expert | nll | 79.0 +- 1.0 | 0.7, 0.02 | 73.0 +- 1.0 | 76.0 +- 1.0 | 87.0% | met / met | 78.8 / 80.4 at 89.7% |" in printed
+    (tmp_path / "grid.json").write_text(json.dumps({"meta": {}, "rows": [], "grid": []}))  # an evaluate_grid.py file, say
+    for bad, match in (([files[0], files[0]], "one file per dataset and head"), ([str(tmp_path / "grid.json")], "not a choose_target_return.py result"),
+                       ([files[0], "--out", str(tmp_path / "x.png")], "a .json path")):
+        with pytest.raises(SystemExit):
+            mt.main([*bad] if "--out" in bad else [*bad, "--out", str(out)])
+        assert match in capsys.readouterr().err
