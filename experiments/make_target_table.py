@@ -59,17 +59,17 @@ def rows_from(choice: dict) -> list[dict]:
     ref_t, t = m["reference_target"], c["target_return"]
     base = {"env": m["env"], "dataset": m["dataset"], "head": m["head"]}
 
-    def row(method, target, delta, fig, device):
+    def row(method, target, delta, fig, grid):  # grid: the targets entry the figures come from
         return {**base, "method": method, "target_return": target, "delta": delta,
                 **{k: fig[k] for k in ("return_mean", "return_se", "saved_nfe")},
-                "episodes": fig.get("episodes", c["reported"].get("episodes")), "device": device,
-                "source": {"file": choice["path"], "commit": m.get("commit"), "rule": c.get("rule")}}
+                "episodes": fig.get("episodes", c["reported"].get("episodes")), "device": grid.get("device"),
+                "source": {"file": choice["path"], "grid": grid.get("file"), "commit": grid.get("commit"), "rule": c.get("rule")}}
 
     ref, at = choice["targets"][ref_t], choice["targets"][t]
-    out = [row("dd", ref_t, 0.0, ref["dd"], ref.get("device"))]
+    out = [row("dd", ref_t, 0.0, ref["dd"], ref)]
     if t != ref_t:
-        out.append(row("dd", t, 0.0, at["dd"], at.get("device")))
-    ea = row(c["method"], t, c["delta"], c["reported"], c.get("device"))
+        out.append(row("dd", t, 0.0, at["dd"], at))
+    ea = row(c["method"], t, c["delta"], c["reported"], at)
     ea["goal"] = {f"vs_dd_at_{ref_t:g}": goal(c["reported"], ref["dd"]), "vs_dd_at_chosen_target": goal(c["reported"], at["dd"])}
     return out + [ea]
 

@@ -492,6 +492,7 @@ def test_make_target_table_gathers_the_choices_beside_dd_at_0_9_and_checks_its_i
     assert (dd09["return_mean"], dd07["return_mean"], dd07["device"]) == (79.0, 73.0, "gpu")  # reported = validation - 1
     assert (ea["delta"], ea["return_mean"], ea["saved_nfe"]) == (0.02, 76.0, 0.87)
     assert ea["goal"] == {"vs_dd_at_0.9": True, "vs_dd_at_chosen_target": True}  # 76 >= 79 - 5, 87% saved
+    assert (ea["source"]["grid"], ea["source"]["commit"], dd09["source"]["grid"]) == (low, "abc", ref)
     mse_rows = [r for r in rows if r["head"] == "mse"]  # 0.7's 50 is not within 5 of 69: 0.9's own choice stands
     assert [(r["method"], r["target_return"]) for r in mse_rows] == [("dd", 0.9), ("ea_mse", 0.9)]
     assert (out.parent / "table.png").stat().st_size > 10_000
