@@ -43,9 +43,9 @@ from jaxplan.provenance import model_sha256, run_meta
 def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: int, seed: int,
              chunk_steps: int | None = None, progress: bool = False,
              chunk_fractions: tuple[float, ...] | None = None, target_returns: list[float] | None = None,
-             **denoiser) -> dict[str, np.ndarray]:
+             **denoiser) -> dict | list[dict]:
     """Every delta on the same `episodes` episodes, one batch: normalized returns, replans, steps, each [G, episodes]
-    ([T, G, episodes] with `target_returns`: every (target, delta) pair, still one batch).
+    (with `target_returns`, every (target, delta) pair, still one batch: one such dict per target, in their order).
 
     `denoiser`: `conv_impl` / `sample_dtype` / `target_return` for `planner_from_models`."""
     policy, params = planner_from_models(models, "ensemble_action", chunk_fractions=chunk_fractions, **denoiser)
@@ -54,13 +54,15 @@ def run_grid(env_name: str, models, deltas: np.ndarray, episodes: int, steps: in
     res = run_with_bar(run, (), steps, "rollout", progress, log_lines=True)
     shape = (len(deltas), episodes) if target_returns is None else (len(target_returns), len(deltas), episodes)
     ps = res.policy_state
-    return {
+    per_episode = {
         "score": np.asarray(envs.normalized_score(env_name, np.asarray(res.returns))).reshape(shape),
         "replans": np.asarray(ps.replans).reshape(shape),
         "steps": np.asarray(ps.steps).reshape(shape),
-        "denoiser_rows": int(ps.sampler_rows),
-        "sampler_calls": int(ps.sampler_calls),
     }
+    totals = {"denoiser_rows": int(ps.sampler_rows), "sampler_calls": int(ps.sampler_calls)}  # the whole batch's
+    if target_returns is None:
+        return {**per_episode, **totals}
+    return [{**{key: a[k] for key, a in per_episode.items()}, **totals} for k in range(len(target_returns))]
 
 
 def summarize(out: dict[str, np.ndarray], i: int, cols: slice) -> dict:
@@ -219,8 +221,7 @@ def main(argv=None) -> int:
         write_grid(out, deltas, args, head, wall, batch, args.out, args.target_return, shas)
         return 0
     files = []
-    for k, target in enumerate(targets):
-        part = {key: (val[k] if key in ("score", "replans", "steps") else val) for key, val in out.items()}
+    for target, part in zip(targets, out):
         folder = os.path.join(args.out, f"target{target:g}")
         write_grid(part, deltas, args, head, wall, batch, folder, target, shas, target_returns=targets)
         files.append(os.path.join(folder, "evaluate.json"))

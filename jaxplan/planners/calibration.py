@@ -50,13 +50,13 @@ def grid_rollout(env, policy, params, grid: np.ndarray, episodes_per_delta: int,
 
     from jaxplan.envs.rollout import make_rollout
 
+    if target_returns is not None and (np.ndim(target_returns) != 1 or len(target_returns) == 0):
+        raise ValueError(f"target_returns must be a non-empty 1-D array, got {target_returns!r}")
     n_targets = 1 if target_returns is None else len(target_returns)
     rows = len(grid) * episodes_per_delta
     deltas = jnp.tile(jnp.repeat(jnp.asarray(grid, jnp.float32), episodes_per_delta), n_targets)
     params = params._replace(delta=deltas)
     if target_returns is not None:
-        if np.ndim(target_returns) != 1 or len(target_returns) == 0:
-            raise ValueError(f"target_returns must be a non-empty 1-D array, got {target_returns!r}")
         params = params._replace(target_return=jnp.repeat(jnp.asarray(target_returns, jnp.float32), rows))
     # Every (target, threshold) runs the same episodes (initial states and keys): differences are theirs.
     run = make_rollout(env, policy, steps, chunk_steps=chunk_steps)
