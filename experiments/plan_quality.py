@@ -18,6 +18,8 @@ the ensemble's own error, has not learnt the dynamics yet. Jitter: the mean |sec
 over the mean |first difference| along each plan, per dimension, beside the same ratio on the
 dataset's own three-step stretches from the sampled states (below 1 for a smooth path, about 1.7
 for white noise; with --env, split into the observation's position and velocity dimensions).
+With --from-starts the states are episodes' first ones, where every evaluated episode begins (errors
+then in the dataset's per-dimension std, as start states differ only by the reset noise).
 Writes plan_quality.json and .png.
 """
 
@@ -69,15 +71,24 @@ def data_stretches(dataset, rows: np.ndarray) -> np.ndarray:
     return np.stack([dataset.observations[keep + k] for k in range(3)], axis=1)
 
 
+def start_rows(dataset, n: int, seed: int) -> np.ndarray:
+    """Rows t of up to n episodes' first transitions, drawn without replacement (one-step episodes have none)."""
+    rows = np.asarray(dataset.episode_starts)[np.asarray(dataset.episode_lengths) > 1]
+    if rows.size == 0:
+        raise SystemExit("the dataset has no episode of two steps or more")
+    return np.sort(rows[np.random.default_rng(seed).choice(rows.size, size=min(n, rows.size), replace=False)])
+
+
 def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarray, target_return: float,
             seed: int, env=None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None,
-            stretches: np.ndarray | None = None) -> dict:
+            stretches: np.ndarray | None = None, std: np.ndarray | None = None) -> dict:
     """Plan one window from each s, and compare its first step and action with the data's.
 
     With ``env`` and the states' ``qpos``/``qvel`` (the dataset's infos) it also steps the simulator from
     each s with the plan's action: how far plan[1] is from where that action really leads (is the plan
     dynamically feasible?), and, as a check of the replay, how far the data's own action lands from s_{t+1}.
     With the data's three-step ``stretches`` [M, 3, D] it also reports their jitter beside the plans'.
+    Errors are in units of ``std`` per dimension (default: the std of the given s and s_next).
     """
     dcfg, ecfg = models.diffuser_config, models.ensemble_config.ensemble_config
     if dcfg.obs_dim != s.shape[-1] or ecfg.action_dim != a.shape[-1]:
@@ -97,7 +108,7 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
     keys = jax.random.split(jax.random.key(seed), s.shape[0])
     plan, a_plan, u_plan, a_data, u_data = (np.asarray(v) for v in plan_and_act(
         unet, p.ensemble, keys, jnp.asarray(s), jnp.asarray(s_next)))
-    std = np.maximum(np.concatenate([s, s_next]).std(axis=0), 1e-6)
+    std = np.maximum(np.concatenate([s, s_next]).std(axis=0) if std is None else np.asarray(std), 1e-6)
     next_err = np.abs(plan[:, 1] - s_next) / std  # [N, D]
     data_step = np.abs(s_next - s) / std
     plan_step = np.abs(np.diff(plan, axis=1)) / std  # [N, H-1, D]
@@ -180,27 +191,33 @@ def main(argv=None) -> int:
     p.add_argument("--transitions", type=positive_int, default=128, help="states planned from (one plan each)")
     add_target_return_flag(p)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--from-starts", action="store_true",
+                   help="plan from episodes' first states (where an evaluated episode begins) instead of any state; "
+                        "errors are then in the std of the dataset's states, as start states barely differ")
     p.add_argument("--out", default="out/plan_quality")
     args = p.parse_args(argv)
     models = load_models(args.diffuser, args.ensemble, env=args.env)
     env = envs.make(args.env) if args.env else None
     dataset = load_d4rl(args.dataset, obs_dim=env and env.observation_size, action_dim=env and env.action_size)
-    rows = sample_rows(dataset, args.transitions, args.seed)
+    rows = (start_rows if args.from_starts else sample_rows)(dataset, args.transitions, args.seed)
     s, s_next, a = transitions_at(dataset, rows)
+    std = np.asarray(dataset.observations).std(axis=0) if args.from_starts else None
     qpos, qvel = dataset.infos.get("qpos"), dataset.infos.get("qvel")
     replay = env is not None and qpos is not None and qvel is not None
     if not replay:
         print("no feasibility check: it needs --env and the dataset's infos/qpos and infos/qvel")
     row = measure(models, s, s_next, a, args.target_return, args.seed, env,
-                  qpos[rows] if replay else None, qvel[rows] if replay else None, data_stretches(dataset, rows))
+                  qpos[rows] if replay else None, qvel[rows] if replay else None, data_stretches(dataset, rows), std)
     row.update(diffuser=args.diffuser, ensemble=args.ensemble)
     os.makedirs(args.out, exist_ok=True)
     plot(row, os.path.basename(os.path.dirname(os.path.abspath(args.diffuser))) or args.diffuser,
          os.path.join(args.out, "plan_quality.png"))
-    meta = run_meta(seed=args.seed, dataset=args.dataset, transitions=int(s.shape[0]), target_return=args.target_return)
+    meta = run_meta(seed=args.seed, dataset=args.dataset, transitions=int(s.shape[0]), target_return=args.target_return,
+                    states="episode starts" if args.from_starts else "any")
     with open(os.path.join(args.out, "plan_quality.json"), "w") as f:
         json.dump({"meta": meta, "rows": [row]}, f, indent=1)
-    print(f"{s.shape[0]} plans from states of {args.dataset}, target return {args.target_return}")
+    print(f"{s.shape[0]} plans from {'episode-start ' if args.from_starts else ''}states of {args.dataset}, "
+          f"target return {args.target_return}")
     print("| diffuser | next-state error (stds) | data step (stds) | ratio | action error, plan | action error, ensemble on data "
           "| u median, plan | u median, data |")
     print("|---|---|---|---|---|---|---|---|")

@@ -380,6 +380,19 @@ def test_ensemble_quality_script_reports_the_error_it_measures(ens_run, dataset,
         ensemble_quality.main(["--dataset", str(bad), "--ensemble", ens_run[0], "--out", str(out)])
 
 
+def test_plan_quality_start_rows_are_episode_starts(dataset):
+    """plan_quality.py --from-starts plans from episodes' first rows only, never a one-step episode's."""
+    import plan_quality
+    terminals = np.zeros(len(dataset), bool)
+    terminals[[0, 5, 6, 20]] = True  # episodes 0-0 (one step), 1-5, 6-6 (one step), 7-20, 21-end
+    d = dataclasses.replace(dataset, terminals=terminals, timeouts=np.zeros(len(dataset), bool))
+    assert plan_quality.start_rows(d, 100, 0).tolist() == [1, 7, 21]  # all of them, sorted
+    two = plan_quality.start_rows(d, 2, 3)
+    assert len(two) == 2 and set(two.tolist()) <= {1, 7, 21} and two[0] < two[1]
+    with pytest.raises(SystemExit, match="two steps"):
+        plan_quality.start_rows(dataclasses.replace(d, terminals=np.ones(len(dataset), bool)), 4, 0)
+
+
 def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, dataset, tmp_path):
     """experiments/plan_quality.py on tiny models: plans start at s_t, and its action error is predict's on plan[1]."""
     import json
