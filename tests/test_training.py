@@ -438,6 +438,16 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     assert (out / "plan_quality.png").stat().st_size > 0
     with pytest.raises(ValueError, match="walker2d"):
         plan_quality.main(argv[:1] + ["walker2d"] + argv[2:])
+    # --from-starts: the episodes' first rows, errors in the whole dataset's std
+    assert plan_quality.main(argv[:-1] + [str(tmp_path / "pqs"), "--from-starts"]) == 0
+    starts = json.loads((tmp_path / "pqs" / "plan_quality.json").read_text())
+    toy = load_d4rl(path)
+    rows = plan_quality.start_rows(toy, 6, 0)
+    assert starts["meta"]["states"] == "episode starts" and starts["meta"]["transitions"] == len(rows) == 4
+    s0, s1 = toy.observations[rows], toy.observations[rows + 1]
+    want = (np.abs(s1 - s0) / np.maximum(toy.observations.std(axis=0), 1e-6)).mean()
+    assert starts["rows"][0]["data_step_std"] == pytest.approx(float(want), rel=1e-5)
+    assert starts["rows"][0]["replay_start_max_abs_diff"] < 1e-5
     # experiments/uncertainty_signal.py: the same rows and keys, so the same plans, executed open loop
     import uncertainty_signal
     us_out = tmp_path / "us"
