@@ -139,6 +139,11 @@ def plot(grids: list[dict], chosen: dict, tolerance: float, path: str, title: st
     plt.close(fig)
 
 
+def goal(ea: dict, dd: dict) -> dict[str, bool]:
+    """Issue 6's test of an EA row against a DD row, by part: within 5 normalized points of DD (or above), at least 85% saved."""
+    return {"within_5_of_reference_dd": ea["return_mean"] >= dd["return_mean"] - 5.0, "saved_at_least_85": ea["saved_nfe"] >= 0.85}
+
+
 def main(argv=None) -> int:
     """Reads the grids, chooses on validation, writes the JSON and the plot and prints a table."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -155,14 +160,13 @@ def main(argv=None) -> int:
         chosen = choose(grids, args.reference_target, args.tolerance)
     except (OSError, ValueError, KeyError) as e:
         ap.error(str(e))
-    ref = chosen["reference_dd"]["reported"]
-    rep = chosen["reported"]
-    goal = {"within_5_of_reference_dd": rep["return_mean"] >= ref["return_mean"] - 5.0, "saved_at_least_85": rep["saved_nfe"] >= 0.85}
+    rep, ref = chosen["reported"], chosen["reference_dd"]["reported"]
+    met = goal(rep, ref)
     a = grids[0]["meta"]["args"]
     result = {"meta": run_meta(env=a.get("env"), dataset=a.get("dataset_name"), head=grids[0]["head"],
                                reference_target=args.reference_target, tolerance=args.tolerance, inputs=args.grids,
                                departure="the return condition is chosen on validation; the paper fixes it at 0.9"),
-              "chosen": chosen, "goal": goal, "targets": per_target(grids)}
+              "chosen": chosen, "goal": met, "targets": per_target(grids)}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "choose_target_return.json"), "w") as f:
         json.dump(result, f, indent=1)
@@ -177,7 +181,7 @@ def main(argv=None) -> int:
     print(f"chosen: target {chosen['target_return']:g}, delta {chosen['delta']:g}: {rep['return_mean']:.1f} +- {rep['return_se']:.1f} "
           f"at {rep['saved_nfe']:.1%} saved (validation {chosen['validation']['return_mean']:.1f} at "
           f"{chosen['validation']['saved_nfe']:.1%}); DD at {args.reference_target:g}: {ref['return_mean']:.1f} +- {ref['return_se']:.1f}; "
-          f"issue 6's goal " + ("met" if all(goal.values()) else "not met (fails: " + ", ".join(k for k, v in goal.items() if not v) + ")"))
+          f"issue 6's goal " + ("met" if all(met.values()) else "not met (fails: " + ", ".join(k for k, v in met.items() if not v) + ")"))
     return 0
 
 

@@ -26,6 +26,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from make_table1 import PAPER  # noqa: E402  (the paper's Table I: one source for both tables)
+from choose_target_return import goal  # noqa: E402  (issue 6's test: one definition for both scripts)
 
 ORDER = ("medium", "medium-replay", "medium-expert")
 
@@ -48,9 +49,9 @@ def load_choice(path: str) -> dict:
     return {"path": path, "meta": meta, "chosen": d["chosen"], "targets": targets}
 
 
-def goal(ea: dict, dd: dict, tolerance: float = 5.0) -> bool:
-    """Issue 6's test: EA within `tolerance` of DD (or above it) while saving at least 85% of NFE."""
-    return ea["return_mean"] >= dd["return_mean"] - tolerance and ea["saved_nfe"] >= 0.85
+def dd_rows(rows: list[dict], ea: dict) -> list[dict]:
+    """The DD rows of `ea`'s dataset-head pair: at the reference target, then at the chosen one if it differs."""
+    return [r for r in rows if r["method"] == "dd" and (r["env"], r["dataset"], r["head"]) == (ea["env"], ea["dataset"], ea["head"])]
 
 
 def rows_from(choice: dict) -> list[dict]:
@@ -70,7 +71,8 @@ def rows_from(choice: dict) -> list[dict]:
     if t != ref_t:
         out.append(row("dd", t, 0.0, at["dd"], at))
     ea = row(c["method"], t, c["delta"], c["reported"], at)
-    ea["goal"] = {f"vs_dd_at_{ref_t:g}": goal(c["reported"], ref["dd"]), "vs_dd_at_chosen_target": goal(c["reported"], at["dd"])}
+    ea["goal"] = {f"vs_dd_at_{ref_t:g}": all(goal(c["reported"], ref["dd"]).values()),
+                  "vs_dd_at_chosen_target": all(goal(c["reported"], at["dd"]).values())}
     return out + [ea]
 
 
@@ -91,7 +93,7 @@ def markdown(rows: list[dict]) -> str:
     lines = ["| dataset | head | DD at 0.9 | chosen target, delta | DD there | EA there | saved NFE | goal vs DD at 0.9 / at the target | paper DD / EA |",
              "|---|---|---|---|---|---|---|---|---|"]
     for ea in (r for r in rows if r["method"] != "dd"):
-        same = [r for r in rows if r["method"] == "dd" and (r["env"], r["dataset"], r["head"]) == (ea["env"], ea["dataset"], ea["head"])]
+        same = dd_rows(rows, ea)
         ref, at = same[0], same[-1]
         paper_dd = PAPER.get((ea["env"], ea["dataset"], "dd"))
         paper_ea = PAPER.get((ea["env"], ea["dataset"], ea["method"]))
@@ -115,7 +117,7 @@ def plot(rows: list[dict], path: str) -> None:
     width = 0.16
     labels = ["paper DD", "paper EA (same head)", "ours DD at 0.9", "ours DD at the chosen target", "ours EA at the chosen target"]
     for i, ea in enumerate(eas):
-        same = [r for r in rows if r["method"] == "dd" and (r["env"], r["dataset"], r["head"]) == (ea["env"], ea["dataset"], ea["head"])]
+        same = dd_rows(rows, ea)
         paper_dd = PAPER.get((ea["env"], ea["dataset"], "dd"), (float("nan"), 0.0))
         paper_ea = PAPER.get((ea["env"], ea["dataset"], ea["method"]), (float("nan"), 0.0))
         bars = [(paper_dd[0], 0.0, None), (paper_ea[0], 0.0, paper_ea[1]), (same[0]["return_mean"], same[0]["return_se"], None),
