@@ -10,7 +10,7 @@
   one call). EA's episode is also timed as one call (--episode-timing whole: only that, for both). Compile time is measured apart.
 - Batched: seconds per env step of DD and EA at each --batch (compute follows the replanning:
   EA runs the denoiser only for the episodes that need a plan).
-- Host env (--parts ea_host,dd_host): the same B = 1 episodes with the physics on the host's
+- Host env (--parts ea_host,dd_host,dt_host): the same B = 1 episodes (DT: Table II's first 100 steps) with the physics on the host's
   MuJoCo C (Gymnasium's Hopper-v4 / Walker2d-v4, the paper's setting) and one jitted policy call
   per step on the device (`jaxplan.envs.host`); rows in episode_timing.json with
   "env_backend": "mujoco-c (host)". --parts ea_split: EA's host episode with its decision and
@@ -56,14 +56,20 @@ def random_obs(env, episodes: int = 32, steps: int = 50) -> np.ndarray:
     return np.asarray(traj["observations"])
 
 
+def normalizer_obs(args, env) -> np.ndarray:
+    """[T, B, D] observations for random-weight normalisers: --random-obs's file (no MJX compile) or a fresh rollout."""
+    o = np.load(args.random_obs) if args.random_obs else random_obs(env)
+    if o.ndim != 3 or o.shape[-1] != env.observation_size:
+        raise SystemExit(f"--random-obs {args.random_obs}: expected [T, B, {env.observation_size}] observations, got {o.shape}")
+    return o
+
+
 def build_planner_parts(args, env):
     """(sample_fn, sampler config, ensemble config, PlannerConfig, PlannerParams, u samples, U-Net params, weights)."""
     d, a = env.observation_size, env.action_size
     # [T, B, d]: the normaliser's data (random weights) and the uncertainty samples; --random-obs
     # loads the same rollout saved by --save-random-obs (it skips the MJX rollout's compile).
-    o = np.load(args.random_obs) if args.random_obs else random_obs(env)
-    if o.ndim != 3 or o.shape[-1] != d:
-        raise SystemExit(f"--random-obs {args.random_obs}: expected [T, B, {d}] observations, got {o.shape}")
+    o = normalizer_obs(args, env)
     if args.diffuser:
         from jaxplan.planners.build import load_models
 
@@ -97,7 +103,7 @@ def build_dt(args, env):
     else:
         cfg = DTTrainConfig(env=args.env)
         model = init_dt_state(cfg).params
-        norm = fit_normalizer("gaussian", random_obs(env).reshape(-1, env.observation_size))
+        norm = fit_normalizer("gaussian", normalizer_obs(args, env).reshape(-1, env.observation_size))
         weights = "random (untrained)"
     return make_dt_policy(cfg, TARGET_RETURNS[args.env][0]), DTParams(model, norm), weights
 
@@ -197,7 +203,7 @@ def main(argv=None) -> int:
     if bool(args.diffuser) != bool(args.ensemble):
         ap.error("--diffuser and --ensemble go together")
     parts = args.parts.split(",")
-    known = ("ea_episode", "dd_episode", "batched", "dt", "ea_host", "dd_host", "ea_split")
+    known = ("ea_episode", "dd_episode", "batched", "dt", "dt_host", "ea_host", "dd_host", "ea_split")
     if set(parts) - set(known):
         ap.error(f"unknown --parts {sorted(set(parts) - set(known))}; valid: {list(known)}")
     if any(n % args.chunk for n in (args.episode_steps, args.table_steps, args.dd_episode_steps or args.chunk)):
@@ -216,7 +222,7 @@ def main(argv=None) -> int:
                      fixed_newton_iterations=args.fixed_newton or None)
     dev = device_name()
     sample, scfg, ecfg, pcfg, params, u, n_params, weights = build_planner_parts(args, env)
-    if args.delta is None and set(parts) != {"dt"}:  # DT alone needs no threshold (session 50 lost 57 s to this)
+    if args.delta is None and not set(parts) <= {"dt", "dt_host"}:  # DT alone needs no threshold (session 50 lost 57 s to this)
         ea_pol = make_planner(sample, ecfg, pcfg.replace(chunk_fractions=(1.0,)))
         t0 = time.perf_counter()
         delta, saved = calibrate_by_rollout(env, ea_pol, params, delta_grid(u, 12), args.target_saved, seed=args.seed + 7)
@@ -250,6 +256,19 @@ def main(argv=None) -> int:
         comp, curve, _ = run_in_pieces(RewardInObs(env), dt_pol, dt_params, args.table_steps, args.chunk, args.seed)
         out["table2"].append({"env": args.env, "method": "dt", "steps": args.table_steps, "seconds": curve[-1][1],
                               "compile_seconds": comp, "weights": dt_weights, "device": dev})
+        print(json.dumps(out["table2"][-1]), flush=True)
+
+    def part_dt_host() -> None:  # Table II's DT row in the paper's setting: MuJoCo C on the host, DT jitted on the device
+        from jaxplan.envs.host import make_gym_env, run_host_episode
+
+        dt_pol, dt_params, dt_weights = build_dt(args, env)
+        r = run_host_episode(make_gym_env(args.env, terminate_when_unhealthy=terminate), dt_pol, dt_params,
+                             args.table_steps, args.seed, reward_in_obs=True)
+        out["table2"].append({"env": args.env, "method": "dt", "steps": r.length, "seconds": r.seconds,
+                              "compile_seconds": r.compile_seconds, "weights": dt_weights, "device": dev,
+                              "env_backend": "mujoco-c (host)", "host_cpu": cpu_name(),
+                              "median_step_seconds": float(np.median(r.step_seconds)),
+                              "median_act_seconds": float(np.median(r.act_seconds))})
         print(json.dumps(out["table2"][-1]), flush=True)
 
     def episode(name: str, pol, steps: int) -> None:
@@ -321,6 +340,7 @@ def main(argv=None) -> int:
         "dd_episode": lambda: episode("dd", dd, args.dd_episode_steps or args.episode_steps),
         "batched": part_batched,
         "dt": part_dt,
+        "dt_host": part_dt_host,
         "ea_host": lambda: host_episode("ensemble_action", ea, args.episode_steps),
         "dd_host": lambda: host_episode("dd", dd, args.dd_episode_steps or args.episode_steps),
         "ea_split": lambda: host_episode("ensemble_action_split", None, args.episode_steps),
@@ -339,8 +359,9 @@ def markdown(out: dict, meta: dict) -> str:
              f"(sampled in {meta.get('sample_dtype', 'float32')}, {meta.get('conv_impl', 'xla')} convolutions), "
              + (f"EA delta {meta['delta']:.5g}." if meta["delta"] is not None else "no EA run."), ""]
     if out["table2"]:
-        lines += [f"| Table II: {out['table2'][0]['steps']} steps, B = 1 | seconds | compile s | saved NFE |", "|---|---|---|---|"]
-        lines += [f"| {r['method']} | {r['seconds']:.3f} | {r['compile_seconds']:.1f} | {r.get('saved_nfe', float('nan')):.3f} |" for r in out["table2"]]
+        lines += [f"| Table II: {out['table2'][0]['steps']} steps, B = 1 | env | seconds | compile s | saved NFE |", "|---|---|---|---|---|"]
+        lines += [f"| {r['method']} | {r.get('env_backend', 'mjx')} | {r['seconds']:.3f} | {r['compile_seconds']:.1f} | "
+                  f"{r.get('saved_nfe', float('nan')):.3f} |" for r in out["table2"]]
         lines.append("")
     if out["episode"]:
         lines += ["| episode, B = 1 | steps | seconds | timed as | replans | saved NFE | compile s | median step ms (policy call) |",

@@ -190,7 +190,7 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     ro = tmp_path / "random_obs.npy"
     np.save(ro, np.random.default_rng(0).normal(size=(10, 4, 11)).astype(np.float32))
     assert timing.main(["--dim", "8", "--K", "3", "--horizon", "8", "--episode-steps", "20", "--chunk", "10",
-                        "--table-steps", "10", "--parts", "ea_episode,ea_host,ea_split", "--episode-timing", "whole",
+                        "--table-steps", "10", "--parts", "ea_episode,ea_host,ea_split,dt_host", "--episode-timing", "whole",
                         "--delta", "1e9", "--random-obs", str(ro), "--conv-impl", "matmul", "--timed-runs", "2",
                         "--out", str(out)]) == 0
     rows = json.loads((out / "episode_timing.json").read_text())
@@ -211,7 +211,11 @@ def test_timing_times_one_ea_episode_as_one_call(tmp_path):
     # --timed-runs 2: the one call timed twice after its compile, the first reported (its first execution)
     assert len(row["run_seconds"]) == 2 and row["seconds"] == row["run_seconds"][0] and min(row["run_seconds"]) > 0
     assert "later timed runs" in (out / "timing.md").read_text()
-    assert json.loads((out / "table2.json").read_text()) == []
+    # Table II's DT row in the paper's setting: the host's MuJoCo C, the (random-weight) DT jitted, 10 steps
+    (dt,) = json.loads((out / "table2.json").read_text())
+    assert dt["method"] == "dt" and dt["env_backend"] == "mujoco-c (host)" and dt["steps"] == 10
+    assert dt["seconds"] > 0 and 0 < dt["median_act_seconds"] <= dt["median_step_seconds"]
+    assert "| dt | mujoco-c (host) |" in (out / "timing.md").read_text()
 
 
 def test_bench_host_step_times_every_piece_of_a_host_step(tmp_path):

@@ -51,3 +51,34 @@ def test_host_episode_checks_its_inputs():
         run_host_episode(_gym(), pol, None, steps=0)
     with pytest.raises(ValueError, match="valid names"):
         make_gym_env("ant")
+
+
+def test_host_episode_can_show_the_actor_the_last_reward():
+    """reward_in_obs: the actor sees [obs, last reward] (0 after reset), as DT reads it through RewardInObs on MJX."""
+    from jaxplan.envs.host import drive_episode
+
+    seen, action = [], np.full(3, 0.2)
+
+    def start(first):  # built twice: the compiling call on seed + 1000, then the timed episode
+        seen.clear()
+
+        def act(obs, t):
+            seen.append(obs.copy())
+            return action[None]
+        return act
+
+    r = drive_episode(_gym(), start, steps=6, seed=4, reward_in_obs=True)
+    ref = _gym()
+    obs, _ = ref.reset(seed=4)
+    want_obs, rewards = [obs], []
+    for _ in range(r.length):
+        obs, rew, *_ = ref.step(action)
+        want_obs.append(obs)
+        rewards.append(rew)
+    assert [o.shape for o in seen] == [(1, 12)] * r.length  # hopper's 11 observations and the reward
+    np.testing.assert_allclose([o[0, :-1] for o in seen], np.asarray(want_obs[:r.length], np.float32), atol=1e-6)
+    np.testing.assert_allclose([o[0, -1] for o in seen], np.asarray([0.0] + rewards[:r.length - 1], np.float32), atol=1e-6)
+    assert r.returns == pytest.approx(sum(rewards))
+    plain = []
+    drive_episode(_gym(), lambda first: (lambda obs, t: (plain.append(obs), action[None])[1]), steps=2, seed=4)
+    assert [o.shape for o in plain] == [(1, 11)] * 3  # off by default (the compiling call's and two steps')

@@ -53,18 +53,22 @@ def make_gym_env(name: str, terminate_when_unhealthy: bool = True):
 Actor = Callable[[np.ndarray, int], Any]  # (observation [1, D], step index) -> action [1, A]
 
 
-def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, seed: int = 0) -> HostEpisode:
+def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, seed: int = 0,
+                  reward_in_obs: bool = False) -> HostEpisode:
     """Step `gym_env` for at most `steps` steps with the actor `start(first observation)` returns.
 
     The actor is first built and called once on the first observation of seed + 1000 (compiling
     what it calls: `compile_seconds`), then built afresh for the timed episode of `seed`. The
-    result's `policy_state` is None: the caller reads its actor's own state.
+    result's `policy_state` is None: the caller reads its actor's own state. `reward_in_obs`: the
+    actor sees ``[obs, last reward]`` (0 after reset), as `jaxplan.planners.dt.RewardInObs` gives DT on MJX.
     """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
+    last = {"r": 0.0}
 
     def obs_of(o) -> np.ndarray:
-        return np.asarray(o, np.float32)[None]
+        o = np.asarray(o, np.float32)
+        return (np.append(o, np.float32(last["r"])) if reward_in_obs else o)[None]
 
     t0 = time.perf_counter()
     obs, _ = gym_env.reset(seed=seed + 1000)
@@ -72,7 +76,7 @@ def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, see
     compile_s = time.perf_counter() - t0
 
     obs, _ = gym_env.reset(seed=seed)
-    act = start(obs_of(obs))
+    act = start(obs_of(obs))  # last["r"] is still 0: nothing else changed it
     times, act_times, ret, terminated, n = [], [], 0.0, False, 0
     t_start = time.perf_counter()
     for t in range(steps):
@@ -82,6 +86,7 @@ def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, see
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"the policy returned a non-finite action at step {t}: {action}")
         obs, reward, terminated, _, _ = gym_env.step(action)
+        last["r"] = reward
         times.append(time.perf_counter() - t_step)
         ret += float(reward)
         n = t + 1
@@ -92,8 +97,11 @@ def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, see
                        np.asarray(act_times))
 
 
-def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int = 0) -> HostEpisode:
-    """Run one episode of at most `steps` steps: the jitted policy acts, `gym_env` steps on the host."""
+def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int = 0,
+                     reward_in_obs: bool = False) -> HostEpisode:
+    """Run one episode of at most `steps` steps: the jitted policy acts, `gym_env` steps on the host.
+
+    `reward_in_obs`: the policy sees ``[obs, last reward]``, as DT's policy needs (`RewardInObs` on MJX)."""
     init = jax.jit(policy.init)
 
     @jax.jit
@@ -113,5 +121,5 @@ def run_host_episode(gym_env, policy: Policy, params: Any, steps: int, seed: int
 
         return act
 
-    ep = drive_episode(gym_env, start, steps, seed)
+    ep = drive_episode(gym_env, start, steps, seed, reward_in_obs)
     return ep._replace(policy_state=jax.block_until_ready(state["st"]))
