@@ -28,6 +28,7 @@ DIR/timing.md; every file is rewritten after each measurement.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -64,12 +65,12 @@ def normalizer_obs(args, env) -> np.ndarray:
     return o
 
 
-def build_planner_parts(args, env):
+def build_planner_parts(args, env, o: np.ndarray | None = None):
     """(sample_fn, sampler config, ensemble config, PlannerConfig, PlannerParams, u samples, U-Net params, weights)."""
     d, a = env.observation_size, env.action_size
     # [T, B, d]: the normaliser's data (random weights) and the uncertainty samples; --random-obs
     # loads the same rollout saved by --save-random-obs (it skips the MJX rollout's compile).
-    o = normalizer_obs(args, env)
+    o = normalizer_obs(args, env) if o is None else o
     if args.diffuser:
         from jaxplan.planners.build import load_models
 
@@ -93,8 +94,8 @@ def build_planner_parts(args, env):
     return sample, scfg, ecfg, pcfg, params, np.asarray(u), count_params(params.unet), weights
 
 
-def build_dt(args, env):
-    """(DT policy, DTParams, weights label) from --dt or a random-weight DT of the default size."""
+def build_dt(args, env, o: np.ndarray):
+    """(DT policy, DTParams, weights label) from --dt or a random-weight DT of the default size (normaliser fit on `o`)."""
     from jaxplan.training.dt import DTTrainConfig, init_dt_state, load_dt
 
     if args.dt:
@@ -103,7 +104,7 @@ def build_dt(args, env):
     else:
         cfg = DTTrainConfig(env=args.env)
         model = init_dt_state(cfg).params
-        norm = fit_normalizer("gaussian", normalizer_obs(args, env).reshape(-1, env.observation_size))
+        norm = fit_normalizer("gaussian", o.reshape(-1, env.observation_size))
         weights = "random (untrained)"
     return make_dt_policy(cfg, TARGET_RETURNS[args.env][0]), DTParams(model, norm), weights
 
@@ -221,7 +222,9 @@ def main(argv=None) -> int:
     env = envs.make(args.env, terminate_when_unhealthy=terminate, episode_length=None, unroll_line_search=args.unroll_ls,
                      fixed_newton_iterations=args.fixed_newton or None)
     dev = device_name()
-    sample, scfg, ecfg, pcfg, params, u, n_params, weights = build_planner_parts(args, env)
+    o = normalizer_obs(args, env)  # once: the planners' and DT's random-weight normalisers (and u) share it
+    sample, scfg, ecfg, pcfg, params, u, n_params, weights = build_planner_parts(args, env, o)
+    dt_parts = functools.cache(lambda: build_dt(args, env, o))  # built once for the dt and dt_host parts
     if args.delta is None and not set(parts) <= {"dt", "dt_host"}:  # DT alone needs no threshold (session 50 lost 57 s to this)
         ea_pol = make_planner(sample, ecfg, pcfg.replace(chunk_fractions=(1.0,)))
         t0 = time.perf_counter()
@@ -252,7 +255,7 @@ def main(argv=None) -> int:
             plot_figure3(curves, os.path.join(args.out, "figure3.png"), f"{args.env}, one episode, {dev}, {weights} weights")
 
     def part_dt() -> None:  # Table II's DT row (DD's and EA's come from their episodes)
-        dt_pol, dt_params, dt_weights = build_dt(args, env)
+        dt_pol, dt_params, dt_weights = dt_parts()
         comp, curve, _ = run_in_pieces(RewardInObs(env), dt_pol, dt_params, args.table_steps, args.chunk, args.seed)
         out["table2"].append({"env": args.env, "method": "dt", "steps": args.table_steps, "seconds": curve[-1][1],
                               "compile_seconds": comp, "weights": dt_weights, "device": dev})
@@ -261,7 +264,7 @@ def main(argv=None) -> int:
     def part_dt_host() -> None:  # Table II's DT row in the paper's setting: MuJoCo C on the host, DT jitted on the device
         from jaxplan.envs.host import make_gym_env, run_host_episode
 
-        dt_pol, dt_params, dt_weights = build_dt(args, env)
+        dt_pol, dt_params, dt_weights = dt_parts()
         r = run_host_episode(make_gym_env(args.env, terminate_when_unhealthy=terminate), dt_pol, dt_params,
                              args.table_steps, args.seed, reward_in_obs=True)
         out["table2"].append({"env": args.env, "method": "dt", "steps": r.length, "seconds": r.seconds,

@@ -64,11 +64,10 @@ def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, see
     """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    last = {"r": 0.0}
 
-    def obs_of(o) -> np.ndarray:
+    def obs_of(o, last_reward: float = 0.0) -> np.ndarray:
         o = np.asarray(o, np.float32)
-        return (np.append(o, np.float32(last["r"])) if reward_in_obs else o)[None]
+        return (np.append(o, np.float32(last_reward)) if reward_in_obs else o)[None]
 
     t0 = time.perf_counter()
     obs, _ = gym_env.reset(seed=seed + 1000)
@@ -76,17 +75,16 @@ def drive_episode(gym_env, start: Callable[[np.ndarray], Actor], steps: int, see
     compile_s = time.perf_counter() - t0
 
     obs, _ = gym_env.reset(seed=seed)
-    act = start(obs_of(obs))  # last["r"] is still 0: nothing else changed it
-    times, act_times, ret, terminated, n = [], [], 0.0, False, 0
+    act = start(obs_of(obs))
+    times, act_times, ret, terminated, n, reward = [], [], 0.0, False, 0, 0.0
     t_start = time.perf_counter()
     for t in range(steps):
         t_step = time.perf_counter()
-        action = np.asarray(act(obs_of(obs), t)[0], np.float64)  # waits for the device
+        action = np.asarray(act(obs_of(obs, reward), t)[0], np.float64)  # waits for the device
         act_times.append(time.perf_counter() - t_step)
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"the policy returned a non-finite action at step {t}: {action}")
         obs, reward, terminated, _, _ = gym_env.step(action)
-        last["r"] = reward
         times.append(time.perf_counter() - t_step)
         ret += float(reward)
         n = t + 1
