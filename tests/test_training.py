@@ -130,6 +130,9 @@ def ens_run(dataset, tmp_path_factory):
         (EnsembleTrainConfig, dict(steps=0), "steps must be >= 1"),
         (EnsembleTrainConfig, dict(head="laplace"), "head must be one of"),
         (EnsembleTrainConfig, dict(env="ant"), "env must be one of"),
+        (EnsembleTrainConfig, dict(holdout_fraction=1.0), "holdout_fraction must be in"),
+        (EnsembleTrainConfig, dict(patience=3), "patience needs holdout_fraction > 0"),
+        (EnsembleTrainConfig, dict(holdout_fraction=0.1, holdout_every=0), "holdout_every must be >= 1"),
     ],
 )
 def test_bad_config_is_a_clear_error(cls, changes, match):
@@ -330,6 +333,82 @@ def test_ensemble_round_trip_and_resume(ens_run, dataset, tmp_path):
     assert leaves_equal(resumed, uninterrupted)
     with pytest.raises(CheckpointMismatchError, match="head: checkpoint 'nll' vs config 'mse'"):
         train_ensemble(config.replace(head="mse"), dataset, workdir, progress=False)
+
+
+HOLD = TINY_ENS.replace(head="mse", ema_decay=0.8, holdout_fraction=0.25, holdout_every=10, steps=120, steps_per_call=50,
+                        checkpoint_every=120)
+
+
+@pytest.fixture(scope="module")
+def holdout_run(tmp_path_factory):
+    """A tiny MSE ensemble with two of eight episodes held out, checked every 10 steps: (workdir, data, state)."""
+    workdir = str(tmp_path_factory.mktemp("hold"))
+    data = toy_dataset(num_episodes=8)
+    return workdir, data, train_ensemble(HOLD, data, workdir, progress=False)
+
+
+def test_holdout_checks_log_the_error_and_keep_the_best(holdout_run, tmp_path):
+    from jaxplan.data import fit_normalizer, split_episodes
+    from jaxplan.training import read_best
+    from jaxplan.training.ensemble import ensemble_transitions, holdout_error_fn
+
+    workdir, data, state = holdout_run
+    checks = [r for r in read_log(workdir) if "holdout_error" in r]
+    assert [r["step"] for r in checks] == list(range(10, 121, 10))
+    errors = [r["holdout_error"] for r in checks]
+    assert min(errors) < 0.8 * errors[0], errors  # training lowers the error on episodes it never saw
+    best = read_best(workdir)
+    assert best["holdout_error"] == min(errors) and best["step"] == checks[int(np.argmin(errors))]["step"]
+    assert best["held_out_transitions"] == 2 * (24 - 1)
+    # The kept model is the best check's: its error, measured afresh on the same held-out episodes, is the logged one.
+    _, held = split_episodes(data, HOLD.holdout_fraction, HOLD.seed)
+    config, params, normalizer = load_ensemble(os.path.join(workdir, "best.msgpack"))
+    assert config == HOLD
+    error = float(holdout_error_fn(config, ensemble_transitions(config, held, normalizer))(params))
+    assert error == pytest.approx(best["holdout_error"], rel=1e-5)
+    # ... and the normalizer was fitted without the held-out episodes.
+    kept, _ = split_episodes(data, HOLD.holdout_fraction, HOLD.seed)
+    refit = fit_normalizer(HOLD.normalizer, kept.observations)
+    assert leaves_equal(jax.tree.leaves(refit), jax.tree.leaves(normalizer))
+    path = str(tmp_path / "export.msgpack")
+    export_ensemble(workdir, path)  # without a step: the best check's model
+    assert read_meta_of_export(path)["step"] == best["step"]
+    assert leaves_equal(load_ensemble(path)[1], params)
+    if best["step"] != 120:
+        assert not leaves_equal(load_ensemble(workdir)[1], params)  # the newest checkpoint is another model
+
+
+def read_meta_of_export(path):
+    from jaxplan.training import read_export
+
+    return read_export(path)[0]
+
+
+def test_early_stopping_stops_after_patience_and_stays_stopped(tmp_path):
+    # A learning rate too small to change the error: no check after the first improves by min_delta.
+    config = HOLD.replace(learning_rate=1e-9, patience=2, min_delta=1e-3)
+    data = toy_dataset(num_episodes=8)
+    state = train_ensemble(config, data, str(tmp_path), progress=False)
+    assert int(state.step) == 40  # the check at 10 is the best; 20, 30 and 40 do not improve; patience 2 is exceeded
+    log = read_log(str(tmp_path))
+    assert log[-1]["step"] == 40 and log[-1]["best_step"] == 10
+    assert Checkpointer(str(tmp_path), create=False).latest_step() == 40
+    again = train_ensemble(config, data, str(tmp_path), progress=False)  # a resumed run is still stopped
+    assert int(again.step) == 40 and len(read_log(str(tmp_path))) == len(log)
+    with pytest.raises(CheckpointMismatchError, match="holdout_fraction"):
+        train_ensemble(config.replace(holdout_fraction=0.5), data, str(tmp_path), progress=False)
+
+
+def test_checkpoint_from_before_the_holdout_fields_still_resumes():
+    from jaxplan.training.checkpoint import check_compatible
+    from jaxplan.training.config import config_to_dict
+
+    current = {"format_version": 1, "kind": "ensemble", "config": config_to_dict(TINY_ENS), "dataset_fingerprint": "x"}
+    old = {**current, "config": {k: v for k, v in current["config"].items() if k not in ("holdout_fraction", "min_delta")}}
+    check_compatible(old, current, "here", config_to_dict(EnsembleTrainConfig()))
+    with pytest.raises(CheckpointMismatchError, match="holdout_fraction"):
+        check_compatible(old, {**current, "config": config_to_dict(TINY_ENS.replace(holdout_fraction=0.1))}, "here",
+                         config_to_dict(EnsembleTrainConfig()))
 
 
 def test_bfloat16_mixed_precision_changes_only_the_matmuls(ens_run, dataset):

@@ -2,6 +2,7 @@
 
 from jaxplan.data.dataset import Dataset, DatasetError, concatenate
 from jaxplan.data.formats import load_d4rl, load_minari, save_d4rl
+from jaxplan.data.episode_split import split_episodes
 from jaxplan.data.normalizers import (
     NORMALIZER_KINDS,
     CDFNormalizer,
@@ -46,6 +47,7 @@ __all__ = [
     "make_window_data",
     "sample_transitions",
     "sample_windows",
+    "split_episodes",
     "transition_arrays",
     "windows_per_episode",
 ]

@@ -26,6 +26,8 @@ from jaxplan.training.ensemble import init_ensemble_state as init_ensemble_state
 from jaxplan.training.ensemble import load_ensemble as load_ensemble
 from jaxplan.training.ensemble import make_ensemble_step as make_ensemble_step
 from jaxplan.training.ensemble import train_ensemble as train_ensemble
+from jaxplan.training.holdout import HoldoutMonitor as HoldoutMonitor
+from jaxplan.training.holdout import read_best as read_best
 from jaxplan.training.loop import check_dataset as check_dataset
 from jaxplan.training.loop import load_env_dataset as load_env_dataset
 from jaxplan.training.loop import read_log as read_log
@@ -45,6 +47,7 @@ __all__ = [
     "Checkpointer",
     "DiffuserTrainConfig",
     "EnsembleTrainConfig",
+    "HoldoutMonitor",
     "TrainState",
     "cast_floating",
     "check_dataset",
@@ -69,6 +72,7 @@ __all__ = [
     "make_ensemble_step",
     "mixed_precision",
     "precision_context",
+    "read_best",
     "read_export",
     "read_log",
     "scan_steps",

@@ -71,10 +71,13 @@ def make_meta(kind: str, config: Any, network: Any, normalizer_kind: str, finger
     }
 
 
-def check_compatible(saved: dict[str, Any], current: dict[str, Any], where: str) -> None:
+def check_compatible(
+    saved: dict[str, Any], current: dict[str, Any], where: str, defaults: Optional[dict[str, Any]] = None
+) -> None:
     """Raises CheckpointMismatchError unless ``saved`` meta describes the same run as ``current``.
 
-    Loop-only fields (steps, steps_per_call, checkpoint_every, max_to_keep) may differ.
+    Loop-only fields (``LOOP_FIELDS``) may differ. A field the saved config lacks (written before
+    the field existed) counts as its value in ``defaults`` (the config class's defaults as a dict).
     """
     if saved.get("format_version") != FORMAT_VERSION:
         raise CheckpointMismatchError(
@@ -82,7 +85,7 @@ def check_compatible(saved: dict[str, Any], current: dict[str, Any], where: str)
         )
     if saved.get("kind") != current["kind"]:
         raise CheckpointMismatchError(f"{where}: holds a {saved.get('kind')!r} model, not a {current['kind']!r} one")
-    a, b = saved.get("config", {}), current["config"]
+    a, b = {**(defaults or {}), **saved.get("config", {})}, current["config"]
     diff = sorted(k for k in set(a) | set(b) if k not in LOOP_FIELDS and a.get(k) != b.get(k))
     if diff:
         detail = ", ".join(f"{k}: checkpoint {a.get(k)!r} vs config {b.get(k)!r}" for k in diff)

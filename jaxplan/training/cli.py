@@ -73,6 +73,11 @@ def run_training(config: Any, args: argparse.Namespace, train_fn: Callable, expo
         kw["init_from"] = args.init_from
     state = train_fn(config, dataset, args.workdir, progress=not args.no_progress, **kw)
     say(json.dumps({"workdir": args.workdir, "step": int(state.step)}))
+    from jaxplan.training.holdout import read_best
+
+    best = read_best(args.workdir)
+    if best is not None:
+        say(json.dumps({"best": best}))
     if args.export:
         size = export_fn(args.workdir, args.export, param_dtype=args.export_dtype)
         say(json.dumps({"export": args.export, "bytes": size, "param_dtype": args.export_dtype}))

@@ -40,7 +40,8 @@ MATMUL_PRECISIONS = (None, "default", "high", "highest", "bfloat16", "tensorfloa
 NORMALIZERS = ("cdf", "gaussian", "minmax")
 PAD_VALUES = ("zero", "normalized_zero")
 # Fields that only schedule the loop: a run may resume with different values of these.
-LOOP_FIELDS = ("steps", "steps_per_call", "checkpoint_every", "max_to_keep", "max_seconds")
+LOOP_FIELDS = ("steps", "steps_per_call", "checkpoint_every", "max_to_keep", "max_seconds",
+               "holdout_every", "patience", "min_delta")  # the last three: EnsembleTrainConfig's early stopping
 # Fields of the optimisation only: a warm start (``init_from``) may change these and LOOP_FIELDS;
 # every other field (network, data windows, normalizer, env) must be the exported model's.
 OPTIMISER_FIELDS = ("learning_rate", "batch_size", "grad_accum", "ema_decay", "ema_every", "ema_start", "seed",
@@ -207,9 +208,25 @@ class EnsembleTrainConfig:
     checkpoint_every: int = 50_000
     max_to_keep: int = 2
     max_seconds: Optional[float] = None  # stop (with a checkpoint) once a call ends past this wall time
+    # Held-out episodes (off by default: the paper trains on every transition). With holdout_fraction > 0
+    # that share of whole episodes is left out of training; every holdout_every steps the EMA ensemble's
+    # mean |a_hat - a| on them is logged and the best one kept (workdir/best.msgpack, what --export writes).
+    holdout_fraction: float = 0.0
+    holdout_every: int = 2000
+    patience: Optional[int] = None  # stop after more than this many checks without a min_delta improvement
+    min_delta: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if not 0.0 <= self.holdout_fraction < 1.0:
+            raise ValueError(f"EnsembleTrainConfig.holdout_fraction must be in [0, 1) (got {self.holdout_fraction}).")
+        if self.holdout_every < 1:
+            raise ValueError(f"EnsembleTrainConfig.holdout_every must be >= 1 (got {self.holdout_every}).")
+        if self.patience is not None and (self.patience < 0 or self.holdout_fraction == 0.0):
+            raise ValueError(f"EnsembleTrainConfig.patience needs holdout_fraction > 0 and must be >= 0 "
+                             f"(got patience {self.patience}, holdout_fraction {self.holdout_fraction}).")
+        if self.min_delta < 0:
+            raise ValueError(f"EnsembleTrainConfig.min_delta must be >= 0 (got {self.min_delta}).")
         if self.env not in RETURNS_SCALES:
             raise ValueError(f"EnsembleTrainConfig.env must be one of {sorted(RETURNS_SCALES)} (got {self.env!r}).")
         if self.members < 1:
@@ -271,4 +288,4 @@ def ensemble_config_from_dict(d: dict[str, Any]) -> EnsembleTrainConfig:
 def compile_key(config: Any) -> Any:
     """The config with loop-only fields and the seed reset: all that the compiled step depends on."""
     defaults = type(config)()
-    return config.replace(seed=0, **{f: getattr(defaults, f) for f in LOOP_FIELDS})
+    return config.replace(seed=0, **{f: getattr(defaults, f) for f in LOOP_FIELDS if hasattr(defaults, f)})

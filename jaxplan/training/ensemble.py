@@ -8,6 +8,7 @@ per-coordinate). Each member sees the same batch; members differ by their initia
 from __future__ import annotations
 
 import functools
+import os
 from typing import Any, Callable, Optional, Sequence
 
 import jax
@@ -15,11 +16,12 @@ import jax.numpy as jnp
 import optax
 from jax.sharding import Mesh
 
-from jaxplan.data import Dataset, Normalizer, Transitions, sample_transitions, transition_arrays
-from jaxplan.distributed import check_divisible
-from jaxplan.nets import ensemble_loss, make_ensemble
-from jaxplan.training.checkpoint import dataset_fingerprint, export_model, make_meta
+from jaxplan.data import Dataset, Normalizer, Transitions, sample_transitions, split_episodes, transition_arrays
+from jaxplan.distributed import check_divisible, put, replicated
+from jaxplan.nets import ensemble_loss, make_ensemble, predict
+from jaxplan.training.checkpoint import dataset_fingerprint, export_model, make_meta, read_export
 from jaxplan.training.config import EnsembleTrainConfig, compile_key, ensemble_config_from_dict
+from jaxplan.training.holdout import BEST_FILE, HoldoutMonitor
 from jaxplan.training.loop import check_dataset, data_parallel_mesh, load_model, read_meta, train_model
 from jaxplan.training.train_state import (
     TrainState,
@@ -37,6 +39,7 @@ __all__ = [
     "ensemble_chunk",
     "ensemble_transitions",
     "ensemble_meta",
+    "holdout_error_fn",
     "train_ensemble",
     "load_ensemble",
     "export_ensemble",
@@ -122,6 +125,21 @@ def ensemble_meta(config: EnsembleTrainConfig, fingerprint: str) -> dict[str, An
     return make_meta("ensemble", config, config.ensemble_config, config.normalizer, fingerprint)
 
 
+def holdout_error_fn(config: EnsembleTrainConfig, held_out: Transitions) -> Callable[[Any], jax.Array]:
+    """Jitted ``error(params)``: the ensemble's mean |a_hat - a| on ``held_out`` (normalized states, raw actions).
+
+    ``a_hat`` is the members' mean action, the one Ensemble Action executes.
+    """
+    net_config = config.ensemble_config
+
+    @jax.jit
+    def error(params: Any) -> jax.Array:
+        action, _ = predict(net_config, params, held_out.obs, held_out.next_obs)
+        return jnp.mean(jnp.abs(action - held_out.actions))
+
+    return error
+
+
 def train_ensemble(
     config: EnsembleTrainConfig,
     dataset: Dataset,
@@ -131,9 +149,15 @@ def train_ensemble(
 ) -> TrainState:
     """Trains (or resumes) an inverse-dynamics ensemble; same contract as ``train_diffuser``.
 
+    With ``config.holdout_fraction > 0`` that share of whole episodes (drawn by ``config.seed``)
+    is kept out of training and out of the normalizer's fit; every ``config.holdout_every`` steps
+    the EMA ensemble's mean action error on them joins the log (``holdout_error``), the best
+    model so far is written to ``workdir/best.msgpack`` and, with ``config.patience``, training
+    stops early (``jaxplan.training.holdout``).
+
     Args:
       config: the run's settings (members, hidden, head "mse" / "nll", ...).
-      dataset: offline data of ``config.env`` (sizes checked).
+      dataset: offline data of ``config.env`` (sizes checked); all of it (the held-out split is made here).
       workdir: checkpoints and ``log.jsonl``; an existing checkpoint is resumed, one of another
         config or dataset raises CheckpointMismatchError.
       progress: show a tqdm bar.
@@ -146,9 +170,20 @@ def train_ensemble(
     check_dataset(config.env, config.obs_dim, config.action_dim, dataset)
     meta = ensemble_meta(config, dataset_fingerprint(dataset))
     mesh = data_parallel_mesh(devices)
+    make_monitor = None
+    if config.holdout_fraction > 0:
+        dataset, held_out = split_episodes(dataset, config.holdout_fraction, config.seed)
+
+        def make_monitor(normalizer: Normalizer, mesh: Optional[Mesh]) -> HoldoutMonitor:
+            data = ensemble_transitions(config, held_out, normalizer)
+            if mesh is not None:
+                data = put(data, replicated(mesh))
+            return HoldoutMonitor(holdout_error_fn(config, data), workdir, config.holdout_every, config.patience,
+                                  config.min_delta, held_out=int(data.obs.shape[0]))
+
     return train_model(
         config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,
-        ensemble_chunk(config, mesh), progress, f"ensemble-{config.head}", mesh,
+        ensemble_chunk(config, mesh), progress, f"ensemble-{config.head}", mesh, make_monitor=make_monitor,
     )
 
 
@@ -166,6 +201,14 @@ def load_ensemble(path: str, step: Optional[int] = None) -> tuple[EnsembleTrainC
 
 
 def export_ensemble(workdir: str, path: str, step: Optional[int] = None, param_dtype: str = "float32") -> int:
-    """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes (about half with ``param_dtype="bfloat16"``)."""
+    """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes (about half with ``param_dtype="bfloat16"``).
+
+    Without a ``step``: the best held-out check's model if the run made checks
+    (``workdir/best.msgpack``, its meta naming the step), else the newest checkpoint.
+    """
+    best = os.path.join(workdir, BEST_FILE)
+    if step is None and os.path.isfile(best):
+        meta, params, normalizer = read_export(best)
+        return export_model(path, meta, params, normalizer, param_dtype)
     _, params, normalizer = load_ensemble(workdir, step)
     return export_model(path, read_meta(workdir, step), params, normalizer, param_dtype)

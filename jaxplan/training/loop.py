@@ -23,6 +23,8 @@ from jaxplan.training.checkpoint import (
     check_compatible,
     read_export,
 )
+from jaxplan.training.config import config_to_dict
+from jaxplan.training.holdout import HoldoutMonitor
 from jaxplan.training.train_state import TrainState, precision_context
 
 __all__ = [
@@ -94,12 +96,15 @@ def run_loop(
     meta: dict[str, Any],
     progress: bool = True,
     desc: str = "train",
+    monitor: Optional[HoldoutMonitor] = None,
 ) -> TrainState:
     """Runs ``chunk`` until ``config.steps``, checkpointing every ``config.checkpoint_every`` and at the end.
 
     A chunk never crosses a checkpoint step, so a resumed run visits the same step boundaries.
     With ``config.max_seconds`` the loop stops early, after a checkpoint, once a call ends past
-    that wall time; rerunning resumes it.
+    that wall time; rerunning resumes it. With a ``monitor`` a chunk never crosses one of its
+    check steps either; each check's fields join that step's log record, and when the monitor
+    says stop (early stopping) the loop stops after a checkpoint.
     Each host call appends ``{"step", "loss", "loss_last", "steps_per_s", ...}`` to
     ``workdir/log.jsonl``; the first record's rate includes compilation. With several
     processes only process 0 writes the log and shows the bar; all of them save checkpoints
@@ -112,9 +117,11 @@ def run_loop(
     main = is_main_process()
     bar = tqdm(total=total, initial=step, desc=desc, unit="step", disable=not (progress and main), dynamic_ncols=True)
     with open(log_path if main else os.devnull, "a") as log, precision_context(config.matmul_precision):
-        while step < total:
+        while step < total and not (monitor is not None and monitor.should_stop):
             next_ckpt = (step // config.checkpoint_every + 1) * config.checkpoint_every
             n = min(config.steps_per_call, total - step, next_ckpt - step)
+            if monitor is not None:
+                n = min(n, monitor.next_check(step) - step)
             t0 = time.perf_counter()
             state, losses = chunk(state, data, n)
             losses = np.asarray(losses)  # blocks: the rate below is device time plus dispatch
@@ -130,13 +137,24 @@ def run_loop(
             if not np.isfinite(record["loss"]):
                 bar.close()
                 raise FloatingPointError(f"{desc}: non-finite loss {record['loss']} at step {step}")
+            stop = False
+            if monitor is not None and (step % monitor.every == 0 or step == total):
+                record.update(monitor.check(step, state.ema_params, normalizer, meta))
+                stop = monitor.should_stop
             log.write(json.dumps(record) + "\n")
             log.flush()
             bar.update(n)
-            bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['steps_per_s']:.1f}")
+            postfix = dict(loss=f"{record['loss']:.4f}", sps=f"{record['steps_per_s']:.1f}")
+            if monitor is not None and monitor.best_step is not None:
+                postfix["best"] = f"{record.get('best_holdout_error', float('nan')):.4f}@{monitor.best_step}"
+            bar.set_postfix(**postfix)
             out_of_time = config.max_seconds is not None and time.perf_counter() - started > config.max_seconds
-            if step % config.checkpoint_every == 0 or step == total or out_of_time:
+            if step % config.checkpoint_every == 0 or step == total or out_of_time or stop:
                 checkpointer.save(state, normalizer, meta)
+            if stop and main:
+                tqdm.write(f"{desc}: early stop at step {step}: held-out error has not improved by "
+                           f"{monitor.min_delta:g} in {monitor.stopper.patience_count} checks since step "
+                           f"{monitor.best_step} ({monitor.stopper.best_metric:.5f})")
             if out_of_time:
                 break
     bar.close()
@@ -155,6 +173,7 @@ def train_model(
     desc: str,
     mesh: Optional[Mesh] = None,
     init_from: Optional[str] = None,
+    make_monitor: Optional[Callable[[Normalizer, Optional[Mesh]], HoldoutMonitor]] = None,
 ) -> TrainState:
     """Fresh start, warm start or resume in ``workdir``, then ``run_loop``; the recipe the trainers share.
 
@@ -164,7 +183,9 @@ def train_model(
     step 0 from that model's EMA params and normalizer with a fresh optimiser: a longer run of a
     committed model. Only optimiser and loop fields may differ from its config
     (``warm_start_params``). With a ``mesh`` (``chunk`` built for it) state and data are
-    replicated on its devices; without, they live on the default device.
+    replicated on its devices; without, they live on the default device. ``make_monitor(normalizer,
+    mesh)`` builds the run's held-out checks (``HoldoutMonitor``), resumed from the workdir's
+    ``best.json`` when the run resumes.
     """
     os.makedirs(workdir, exist_ok=True)
     ckpt = Checkpointer(workdir, config.max_to_keep)
@@ -172,7 +193,7 @@ def train_model(
         resume = ckpt.latest_step()
         warm = None
         if resume is not None:
-            check_compatible(ckpt.read_meta(resume), meta, ckpt.directory)
+            check_compatible(ckpt.read_meta(resume), meta, ckpt.directory, config_to_dict(type(config)()))
             normalizer = ckpt.restore_normalizer(resume)
         elif init_from is not None:
             warm, normalizer = warm_start_params(init_from, meta, jax.eval_shape(functools.partial(init_fn, config)).params)
@@ -192,7 +213,10 @@ def train_model(
             state = jax.device_put(state, jax.devices()[0])
         else:
             state, data = put((state, data), sharding)
-        return run_loop(state, chunk, data, config, ckpt, normalizer, meta, progress, desc)
+        monitor = None if make_monitor is None else make_monitor(normalizer, mesh)
+        if monitor is not None and resume is not None:
+            monitor.resume()
+        return run_loop(state, chunk, data, config, ckpt, normalizer, meta, progress, desc, monitor)
     finally:
         ckpt.close()
 
