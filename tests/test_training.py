@@ -357,6 +357,9 @@ def test_holdout_checks_log_the_error_and_keep_the_best(holdout_run, tmp_path):
     assert [r["step"] for r in checks] == list(range(10, 121, 10))
     errors = [r["holdout_error"] for r in checks]
     assert min(errors) < 0.8 * errors[0], errors  # training lowers the error on episodes it never saw
+    # ... and more on the episodes it trains on: the gap opens as it fits its own data.
+    gaps = [r["holdout_error"] - r["train_error"] for r in checks]
+    assert gaps[-1] > gaps[0] and gaps[-1] > 0, gaps
     best = read_best(workdir)
     assert best["holdout_error"] == min(errors) and best["step"] == checks[int(np.argmin(errors))]["step"]
     assert best["held_out_transitions"] == 2 * (24 - 1)

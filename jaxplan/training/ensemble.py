@@ -13,6 +13,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from jax.sharding import Mesh
 
@@ -151,7 +152,8 @@ def train_ensemble(
 
     With ``config.holdout_fraction > 0`` that share of whole episodes (drawn by ``config.seed``)
     is kept out of training and out of the normalizer's fit; every ``config.holdout_every`` steps
-    the EMA ensemble's mean action error on them joins the log (``holdout_error``), the best
+    the EMA ensemble's mean action error on them joins the log (``holdout_error``, beside
+    ``train_error`` on as many training transitions), the best
     model so far is written to ``workdir/best.msgpack`` and, with ``config.patience``, training
     stops early (``jaxplan.training.holdout``).
 
@@ -176,10 +178,14 @@ def train_ensemble(
 
         def make_monitor(normalizer: Normalizer, mesh: Optional[Mesh]) -> HoldoutMonitor:
             data = ensemble_transitions(config, held_out, normalizer)
+            n = int(data.obs.shape[0])
+            train = ensemble_transitions(config, dataset, normalizer)  # as many training transitions, drawn once
+            rows = np.sort(np.random.default_rng(config.seed).choice(train.obs.shape[0], min(n, train.obs.shape[0]), replace=False))
+            train = Transitions(*(a[rows] for a in train))
             if mesh is not None:
-                data = put(data, replicated(mesh))
+                data, train = put((data, train), replicated(mesh))
             return HoldoutMonitor(holdout_error_fn(config, data), workdir, config.holdout_every, config.patience,
-                                  config.min_delta, held_out=int(data.obs.shape[0]))
+                                  config.min_delta, held_out=n, train_error_fn=holdout_error_fn(config, train))
 
     return train_model(
         config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,
