@@ -20,7 +20,9 @@ dataset's own three-step stretches from the sampled states (below 1 for a smooth
 for white noise; with --env, split into the observation's position and velocity dimensions).
 With --from-starts the states are episodes' first ones, where every evaluated episode begins (errors
 then in the dataset's per-dimension std, as start states differ only by the reset noise).
-Writes plan_quality.json and .png.
+Writes plan_quality.json and .png; with --save-pairs also the plans' (s_t, plan[1], a_t) as an .npz, the
+held-out pairs `train_ensemble.py --holdout-pairs` checks an ensemble on while it trains (on hopper
+medium-expert, the ensembles' action error on such pairs orders how well DD plans through them: session 62).
 """
 
 from __future__ import annotations
@@ -145,7 +147,15 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
         "action_error_ensemble_on_data": float(np.abs(a_data - a).mean()),
         "u_plan_quantiles": {str(q): float(np.quantile(u_plan, q)) for q in QUANTILES},
         "u_data_quantiles": {str(q): float(np.quantile(u_data, q)) for q in QUANTILES},
+        "_plan_next": plan[:, 1],  # for --save-pairs; main drops it before writing the JSON
     }
+
+
+def save_pairs(path: str, s: np.ndarray, plan_next: np.ndarray, a: np.ndarray, what: dict) -> None:
+    """Writes the plans' (s_t, plan[1]) with the data's a_t as an .npz that ``jaxplan.training`` reads as held-out pairs."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    np.savez(path, observations=np.asarray(s, np.float32), next_observations=np.asarray(plan_next, np.float32),
+             actions=np.asarray(a, np.float32), meta=json.dumps(run_meta(**what)))
 
 
 def plot(row: dict, title: str, path: str) -> None:
@@ -195,6 +205,8 @@ def main(argv=None) -> int:
                    help="plan from episodes' first states (where an evaluated episode begins) instead of any state; "
                         "errors are then in the std of the dataset's states, as start states barely differ")
     p.add_argument("--out", default="out/plan_quality")
+    p.add_argument("--save-pairs", metavar="FILE.npz",
+                   help="also write (s_t, plan[1], a_t) of every plan: held-out pairs for train_ensemble.py --holdout-pairs")
     args = p.parse_args(argv)
     models = load_models(args.diffuser, args.ensemble, env=args.env)
     env = envs.make(args.env) if args.env else None
@@ -208,8 +220,12 @@ def main(argv=None) -> int:
         print("no feasibility check: it needs --env and the dataset's infos/qpos and infos/qvel")
     row = measure(models, s, s_next, a, args.target_return, args.seed, env,
                   qpos[rows] if replay else None, qvel[rows] if replay else None, data_stretches(dataset, rows), std)
+    plan_next = row.pop("_plan_next")
     row.update(diffuser=args.diffuser, ensemble=args.ensemble)
     os.makedirs(args.out, exist_ok=True)
+    if args.save_pairs:
+        save_pairs(args.save_pairs, s, plan_next, a, dict(diffuser=args.diffuser, dataset=args.dataset, seed=args.seed,
+                                                          target_return=args.target_return, from_starts=args.from_starts))
     plot(row, os.path.basename(os.path.dirname(os.path.abspath(args.diffuser))) or args.diffuser,
          os.path.join(args.out, "plan_quality.png"))
     meta = run_meta(seed=args.seed, dataset=args.dataset, transitions=int(s.shape[0]), target_return=args.target_return,

@@ -3,7 +3,9 @@
 GPU:        python experiments/train_ensemble.py --dataset hopper-medium-expert-v2.hdf5 --env hopper --head nll --workdir runs/ens_nll
 CPU smoke:  python experiments/train_ensemble.py --dataset FILE --workdir /tmp/ens --tiny --steps 20
 Early stopping on held-out episodes: add --holdout-fraction 0.1 --holdout-every 2000 --patience 5; the log gets
-holdout_error, workdir/best.msgpack holds the best check's model and --export writes that one.
+holdout_error, workdir/best.msgpack holds the best check's model and --export writes that one. --holdout-pairs
+FILE.npz (plan_quality.py --save-pairs: a diffuser's planned next states with the data's actions) checks on those
+pairs instead.
 All local devices split each batch (--num-devices N: the first N); several hosts: add
 --coordinator-address HOST:PORT --num-processes N --process-id I on each (README, "Several devices").
 """
@@ -20,7 +22,7 @@ OVERRIDES = [
     ("checkpoint-every", int), ("seed", int), ("batch-size", int), ("learning-rate", float),
     ("ema-start", int), ("normalizer", str), ("compute-dtype", str), ("matmul-precision", str),
     ("hidden", lambda s: tuple(int(h) for h in s.split(","))),  # e.g. 512,512
-    ("holdout-fraction", float), ("holdout-every", int), ("patience", int), ("min-delta", float),
+    ("holdout-fraction", float), ("holdout-pairs", str), ("holdout-every", int), ("patience", int), ("min-delta", float),
 ]
 
 

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan.data import Dataset, save_d4rl
+from jaxplan.data import Dataset, Transitions, save_d4rl
 from jaxplan.training import (
     Checkpointer,
     CheckpointMismatchError,
@@ -400,6 +400,34 @@ def test_early_stopping_stops_after_patience_and_stays_stopped(tmp_path):
     assert int(again.step) == 40 and len(read_log(str(tmp_path))) == len(log)
     with pytest.raises(CheckpointMismatchError, match="holdout_fraction"):
         train_ensemble(config.replace(holdout_fraction=0.5), data, str(tmp_path), progress=False)
+
+
+def test_holdout_pairs_are_what_the_checks_measure(tmp_path):
+    from jaxplan.training.ensemble import holdout_error_fn
+
+    data, other = toy_dataset(num_episodes=8), toy_dataset(num_episodes=2, seed=1)
+    pairs = str(tmp_path / "pairs.npz")
+    np.savez(pairs, observations=other.observations[:-1], next_observations=other.observations[1:] + 0.01,
+             actions=other.actions[:-1])
+    config = HOLD.replace(holdout_pairs=pairs, steps=30)
+    train_ensemble(config, data, str(tmp_path / "run"), progress=False)
+    log = [r for r in read_log(str(tmp_path / "run")) if "holdout_error" in r]
+    assert [r["step"] for r in log] == [10, 20, 30]
+    assert all("episodes_holdout_error" in r and "train_error" in r for r in log)  # the held-out episodes, beside
+    cfg, params, normalizer = load_ensemble(str(tmp_path / "run" / "best.msgpack"))
+    best = min(log, key=lambda r: r["holdout_error"])
+    with np.load(pairs) as f:
+        t = Transitions(normalizer.normalize(f["observations"]), normalizer.normalize(f["next_observations"]),
+                        jnp.asarray(f["actions"]))
+    assert float(holdout_error_fn(cfg, t)(params)) == pytest.approx(best["holdout_error"], rel=1e-5)
+    assert best["holdout_error"] != pytest.approx(best["episodes_holdout_error"], rel=1e-3)
+    np.savez(str(tmp_path / "bad.npz"), observations=other.observations, actions=other.actions)
+    with pytest.raises(ValueError, match="need arrays \\['next_observations'\\]"):
+        train_ensemble(config.replace(holdout_pairs=str(tmp_path / "bad.npz")), data, str(tmp_path / "r2"), progress=False)
+    np.savez(str(tmp_path / "bad.npz"), observations=other.observations, next_observations=other.observations,
+             actions=other.observations)
+    with pytest.raises(ValueError, match="this ensemble needs"):
+        train_ensemble(config.replace(holdout_pairs=str(tmp_path / "bad.npz")), data, str(tmp_path / "r3"), progress=False)
 
 
 def test_checkpoint_from_before_the_holdout_fields_still_resumes():

@@ -212,6 +212,9 @@ class EnsembleTrainConfig:
     # that share of whole episodes is left out of training; every holdout_every steps the EMA ensemble's
     # mean |a_hat - a| on them is logged and the best one kept (workdir/best.msgpack, what --export writes).
     holdout_fraction: float = 0.0
+    # An .npz of raw (observations, next_observations, actions) to check on instead, e.g. a diffuser's planned
+    # next states with the data's actions (plan_quality.py --save-pairs); held-out episodes are then logged beside.
+    holdout_pairs: Optional[str] = None
     holdout_every: int = 2000
     patience: Optional[int] = None  # stop after more than this many checks without a min_delta improvement
     min_delta: float = 0.0
@@ -222,9 +225,9 @@ class EnsembleTrainConfig:
             raise ValueError(f"EnsembleTrainConfig.holdout_fraction must be in [0, 1) (got {self.holdout_fraction}).")
         if self.holdout_every < 1:
             raise ValueError(f"EnsembleTrainConfig.holdout_every must be >= 1 (got {self.holdout_every}).")
-        if self.patience is not None and (self.patience < 0 or self.holdout_fraction == 0.0):
-            raise ValueError(f"EnsembleTrainConfig.patience needs holdout_fraction > 0 and must be >= 0 "
-                             f"(got patience {self.patience}, holdout_fraction {self.holdout_fraction}).")
+        if self.patience is not None and (self.patience < 0 or not self.holds_out):
+            raise ValueError(f"EnsembleTrainConfig.patience needs holdout_fraction > 0 or holdout_pairs, and must be "
+                             f">= 0 (got patience {self.patience}, holdout_fraction {self.holdout_fraction}).")
         if self.min_delta < 0:
             raise ValueError(f"EnsembleTrainConfig.min_delta must be >= 0 (got {self.min_delta}).")
         if self.env not in RETURNS_SCALES:
@@ -247,6 +250,11 @@ class EnsembleTrainConfig:
     def action_dim(self) -> int:
         """Action size of ``env``."""
         return env_sizes(self.env)[1]
+
+    @property
+    def holds_out(self) -> bool:
+        """Whether training makes held-out checks (episodes held out, or held-out pairs given)."""
+        return self.holdout_fraction > 0 or self.holdout_pairs is not None
 
     @property
     def ensemble_config(self) -> EnsembleConfig:

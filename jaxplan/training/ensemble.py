@@ -41,6 +41,7 @@ __all__ = [
     "ensemble_transitions",
     "ensemble_meta",
     "holdout_error_fn",
+    "load_pairs",
     "train_ensemble",
     "load_ensemble",
     "export_ensemble",
@@ -141,6 +142,24 @@ def holdout_error_fn(config: EnsembleTrainConfig, held_out: Transitions) -> Call
     return error
 
 
+def load_pairs(path: str, obs_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Raw (observations, next_observations, actions) from an .npz of held-out pairs; clear errors on a bad file."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such file of held-out pairs (plan_quality.py --save-pairs writes one)")
+    with np.load(path) as f:
+        missing = [k for k in ("observations", "next_observations", "actions") if k not in f]
+        if missing:
+            raise ValueError(f"{path}: held-out pairs need arrays {missing} (has {sorted(f.keys())})")
+        obs, nxt, act = (np.asarray(f[k], np.float32) for k in ("observations", "next_observations", "actions"))
+    n = obs.shape[0]
+    if obs.shape != (n, obs_dim) or nxt.shape != (n, obs_dim) or act.shape != (n, action_dim) or n == 0:
+        raise ValueError(f"{path}: pairs of shapes {obs.shape}, {nxt.shape}, {act.shape}; this ensemble needs "
+                         f"[N, {obs_dim}], [N, {obs_dim}], [N, {action_dim}] with N >= 1")
+    if not (np.isfinite(obs).all() and np.isfinite(nxt).all() and np.isfinite(act).all()):
+        raise ValueError(f"{path}: held-out pairs hold NaN or inf")
+    return obs, nxt, act
+
+
 def train_ensemble(
     config: EnsembleTrainConfig,
     dataset: Dataset,
@@ -155,7 +174,9 @@ def train_ensemble(
     the EMA ensemble's mean action error on them joins the log (``holdout_error``, beside
     ``train_error`` on as many training transitions), the best
     model so far is written to ``workdir/best.msgpack`` and, with ``config.patience``, training
-    stops early (``jaxplan.training.holdout``).
+    stops early (``jaxplan.training.holdout``). With ``config.holdout_pairs`` the checks measure the
+    same error on that file's pairs instead (``load_pairs``), and held-out episodes are logged beside
+    as ``episodes_holdout_error``.
 
     Args:
       config: the run's settings (members, hidden, head "mse" / "nll", ...).
@@ -173,19 +194,31 @@ def train_ensemble(
     meta = ensemble_meta(config, dataset_fingerprint(dataset))
     mesh = data_parallel_mesh(devices)
     make_monitor = None
-    if config.holdout_fraction > 0:
-        dataset, held_out = split_episodes(dataset, config.holdout_fraction, config.seed)
+    if config.holds_out:
+        held_out = None
+        if config.holdout_fraction > 0:
+            dataset, held_out = split_episodes(dataset, config.holdout_fraction, config.seed)
+        pairs = None if config.holdout_pairs is None else load_pairs(config.holdout_pairs, config.obs_dim, config.action_dim)
 
         def make_monitor(normalizer: Normalizer, mesh: Optional[Mesh]) -> HoldoutMonitor:
-            data = ensemble_transitions(config, held_out, normalizer)
-            n = int(data.obs.shape[0])
-            train = ensemble_transitions(config, dataset, normalizer)  # as many training transitions, drawn once
-            rows = np.sort(np.random.default_rng(config.seed).choice(train.obs.shape[0], min(n, train.obs.shape[0]), replace=False))
-            train = Transitions(*(a[rows] for a in train))
-            if mesh is not None:
-                data, train = put((data, train), replicated(mesh))
-            return HoldoutMonitor(holdout_error_fn(config, data), workdir, config.holdout_every, config.patience,
-                                  config.min_delta, held_out=n, train_error_fn=holdout_error_fn(config, train))
+            place = (lambda t: t) if mesh is None else (lambda t: put(t, replicated(mesh)))
+            fns, n = {}, 0
+            if held_out is not None:
+                data = ensemble_transitions(config, held_out, normalizer)
+                n = int(data.obs.shape[0])
+                train = ensemble_transitions(config, dataset, normalizer)  # as many training transitions, drawn once
+                rows = np.random.default_rng(config.seed).choice(train.obs.shape[0], min(n, train.obs.shape[0]), replace=False)
+                fns["episodes"] = holdout_error_fn(config, place(data))
+                fns["train_error"] = holdout_error_fn(config, place(Transitions(*(a[np.sort(rows)] for a in train))))
+            if pairs is not None:  # checked on the pairs; held-out episodes, if any, logged beside
+                obs, next_obs, actions = pairs
+                data = Transitions(normalizer.normalize(obs), normalizer.normalize(next_obs), jnp.asarray(actions))
+                fns, n = {"pairs": holdout_error_fn(config, place(data)), **fns}, int(obs.shape[0])
+                if "episodes" in fns:
+                    fns["episodes_holdout_error"] = fns.pop("episodes")
+            monitored = fns.pop("pairs", None) or fns.pop("episodes")
+            return HoldoutMonitor(monitored, workdir, config.holdout_every, config.patience, config.min_delta,
+                                  held_out=n, train_error_fn=fns.pop("train_error", None), extra_fns=fns)
 
     return train_model(
         config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,

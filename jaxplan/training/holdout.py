@@ -52,6 +52,7 @@ class HoldoutMonitor:
     min_delta: float = 0.0
     held_out: int = 0  # transitions checked, for the record
     train_error_fn: Optional[Callable[[Any], float]] = None  # the same error on as many training transitions (logged)
+    extra_fns: dict = dataclasses.field(default_factory=dict)  # name -> error function, logged beside (not monitored)
     stopper: EarlyStopping = dataclasses.field(init=False)
     best_step: Optional[int] = dataclasses.field(init=False, default=None)
 
@@ -105,4 +106,5 @@ class HoldoutMonitor:
         fields = {"holdout_error": error, "best_step": self.best_step, "best_holdout_error": record["holdout_error"]}
         if self.train_error_fn is not None:  # the gap to it is how far the model fits its own data better
             fields["train_error"] = float(self.train_error_fn(ema_params))
+        fields.update({name: float(fn(ema_params)) for name, fn in self.extra_fns.items()})
         return fields
