@@ -519,7 +519,7 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     out = tmp_path / "pq"
     argv = ["--env", "hopper", "--dataset", str(path), "--diffuser", dd_run[0], "--ensemble", ens_run[0],
             "--transitions", "6", "--out", str(out)]
-    assert plan_quality.main(argv) == 0
+    assert plan_quality.main(argv + ["--save-pairs", str(tmp_path / "pairs.npz")]) == 0
     row = json.loads((out / "plan_quality.json").read_text())["rows"][0]
     assert row["first_state_max_abs_diff"] < 1e-4  # the plan is conditioned on s_t
     # the replay starts from the sampled rows' own states (a row mix-up would start elsewhere)
@@ -544,6 +544,14 @@ def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, data
     en, ecfg = models.params.ensemble_normalizer, models.ensemble_config.ensemble_config
     a_data, _ = predict(ecfg, models.params.ensemble, en.normalize(s), en.normalize(s_next))
     assert row["action_error_ensemble_on_data"] == pytest.approx(float(np.abs(np.asarray(a_data) - a).mean()), rel=1e-5)
+    # --save-pairs: the sampled (s_t, a_t) with the plans' next states, whose action error is the row's
+    with np.load(tmp_path / "pairs.npz") as f:
+        np.testing.assert_array_equal(f["observations"], s)
+        np.testing.assert_array_equal(f["actions"], a)
+        plan_next = f["next_observations"]
+    assert not np.allclose(plan_next, s_next)
+    a_plan, _ = predict(ecfg, models.params.ensemble, en.normalize(s), en.normalize(plan_next))
+    assert row["action_error_plan"] == pytest.approx(float(np.abs(np.asarray(a_plan) - a).mean()), rel=1e-5)
     assert 0 < row["u_plan_quantiles"]["0.1"] <= row["u_plan_quantiles"]["0.99"]
     assert (out / "plan_quality.png").stat().st_size > 0
     with pytest.raises(ValueError, match="walker2d"):

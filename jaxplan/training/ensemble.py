@@ -202,23 +202,22 @@ def train_ensemble(
 
         def make_monitor(normalizer: Normalizer, mesh: Optional[Mesh]) -> HoldoutMonitor:
             place = (lambda t: t) if mesh is None else (lambda t: put(t, replicated(mesh)))
-            fns, n = {}, 0
+            episodes_fn = train_fn = None
             if held_out is not None:
                 data = ensemble_transitions(config, held_out, normalizer)
-                n = int(data.obs.shape[0])
                 train = ensemble_transitions(config, dataset, normalizer)  # as many training transitions, drawn once
-                rows = np.random.default_rng(config.seed).choice(train.obs.shape[0], min(n, train.obs.shape[0]), replace=False)
-                fns["episodes"] = holdout_error_fn(config, place(data))
-                fns["train_error"] = holdout_error_fn(config, place(Transitions(*(a[np.sort(rows)] for a in train))))
-            if pairs is not None:  # checked on the pairs; held-out episodes, if any, logged beside
-                obs, next_obs, actions = pairs
-                data = Transitions(normalizer.normalize(obs), normalizer.normalize(next_obs), jnp.asarray(actions))
-                fns, n = {"pairs": holdout_error_fn(config, place(data)), **fns}, int(obs.shape[0])
-                if "episodes" in fns:
-                    fns["episodes_holdout_error"] = fns.pop("episodes")
-            monitored = fns.pop("pairs", None) or fns.pop("episodes")
-            return HoldoutMonitor(monitored, workdir, config.holdout_every, config.patience, config.min_delta,
-                                  held_out=n, train_error_fn=fns.pop("train_error", None), extra_fns=fns)
+                n = min(int(data.obs.shape[0]), int(train.obs.shape[0]))
+                rows = np.sort(np.random.default_rng(config.seed).choice(train.obs.shape[0], n, replace=False))
+                episodes_fn = holdout_error_fn(config, place(data))
+                train_fn = holdout_error_fn(config, place(Transitions(*(a[rows] for a in train))))
+            if pairs is None:  # checked on the held-out episodes
+                return HoldoutMonitor(episodes_fn, workdir, config.holdout_every, config.patience, config.min_delta,
+                                      held_out=int(data.obs.shape[0]), train_error_fn=train_fn)
+            obs, next_obs, actions = pairs  # checked on the pairs; held-out episodes, if any, logged beside
+            data = Transitions(normalizer.normalize(obs), normalizer.normalize(next_obs), jnp.asarray(actions))
+            extra = {} if episodes_fn is None else {"episodes_holdout_error": episodes_fn}
+            return HoldoutMonitor(holdout_error_fn(config, place(data)), workdir, config.holdout_every, config.patience,
+                                  config.min_delta, held_out=int(obs.shape[0]), train_error_fn=train_fn, extra_fns=extra)
 
     return train_model(
         config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,

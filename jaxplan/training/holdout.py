@@ -9,7 +9,7 @@ joins the log beside it), and, with a ``patience``, asks the loop to stop once m
 ``EarlyStopping`` keeps that count). ``best.json`` also holds the count, so a resumed run
 goes on where it stopped.
 
-I keep the best model in its own file rather than through orbax's ``best_fn`` retention: with
+The best model is kept in its own file rather than through orbax's ``best_fn`` retention: with
 ``best_fn`` orbax may delete the newest checkpoint, which resuming needs.
 """
 

@@ -152,9 +152,10 @@ def run_loop(
             if step % config.checkpoint_every == 0 or step == total or out_of_time or stop:
                 checkpointer.save(state, normalizer, meta)
             if stop and main:
-                tqdm.write(f"{desc}: early stop at step {step}: held-out error has not improved by "
-                           f"{monitor.min_delta:g} in {monitor.stopper.patience_count} checks since step "
-                           f"{monitor.best_step} ({monitor.stopper.best_metric:.5f})")
+                by = f" by more than {monitor.min_delta:g}" if monitor.min_delta else ""
+                tqdm.write(f"{desc}: early stop at step {step}: the held-out error has not improved{by} in "
+                           f"{monitor.stopper.patience_count} checks since step {monitor.best_step} "
+                           f"({monitor.stopper.best_metric:.5f})")
             if out_of_time:
                 break
     bar.close()
