@@ -83,8 +83,8 @@ def start_rows(dataset, n: int, seed: int) -> np.ndarray:
 
 def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarray, target_return: float,
             seed: int, env=None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None,
-            stretches: np.ndarray | None = None, std: np.ndarray | None = None) -> dict:
-    """Plan one window from each s, and compare its first step and action with the data's.
+            stretches: np.ndarray | None = None, std: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
+    """Plan one window from each s, and compare its first step and action with the data's: (row, plan[1] [N, D]).
 
     With ``env`` and the states' ``qpos``/``qvel`` (the dataset's infos) it also steps the simulator from
     each s with the plan's action: how far plan[1] is from where that action really leads (is the plan
@@ -147,8 +147,7 @@ def measure(models: LoadedModels, s: np.ndarray, s_next: np.ndarray, a: np.ndarr
         "action_error_ensemble_on_data": float(np.abs(a_data - a).mean()),
         "u_plan_quantiles": {str(q): float(np.quantile(u_plan, q)) for q in QUANTILES},
         "u_data_quantiles": {str(q): float(np.quantile(u_data, q)) for q in QUANTILES},
-        "_plan_next": plan[:, 1],  # for --save-pairs; main drops it before writing the JSON
-    }
+    }, plan[:, 1]
 
 
 def save_pairs(path: str, s: np.ndarray, plan_next: np.ndarray, a: np.ndarray, what: dict) -> None:
@@ -218,9 +217,8 @@ def main(argv=None) -> int:
     replay = env is not None and qpos is not None and qvel is not None
     if not replay:
         print("no feasibility check: it needs --env and the dataset's infos/qpos and infos/qvel")
-    row = measure(models, s, s_next, a, args.target_return, args.seed, env,
-                  qpos[rows] if replay else None, qvel[rows] if replay else None, data_stretches(dataset, rows), std)
-    plan_next = row.pop("_plan_next")
+    row, plan_next = measure(models, s, s_next, a, args.target_return, args.seed, env,
+                             qpos[rows] if replay else None, qvel[rows] if replay else None, data_stretches(dataset, rows), std)
     row.update(diffuser=args.diffuser, ensemble=args.ensemble)
     os.makedirs(args.out, exist_ok=True)
     if args.save_pairs:

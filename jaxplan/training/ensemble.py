@@ -18,6 +18,7 @@ import optax
 from jax.sharding import Mesh
 
 from jaxplan.data import Dataset, Normalizer, Transitions, sample_transitions, split_episodes, transition_arrays
+from jaxplan.data.windows import raw_transitions, transition_rows, transitions_at
 from jaxplan.distributed import check_divisible, put, replicated
 from jaxplan.nets import ensemble_loss, make_ensemble, predict
 from jaxplan.training.checkpoint import dataset_fingerprint, export_model, make_meta, read_export
@@ -132,14 +133,24 @@ def holdout_error_fn(config: EnsembleTrainConfig, held_out: Transitions) -> Call
 
     ``a_hat`` is the members' mean action, the one Ensemble Action executes.
     """
-    net_config = config.ensemble_config
+    error = _cached_error(config.ensemble_config)
+    return lambda params: error(params, held_out)
 
-    @jax.jit
-    def error(params: Any) -> jax.Array:
-        action, _ = predict(net_config, params, held_out.obs, held_out.next_obs)
-        return jnp.mean(jnp.abs(action - held_out.actions))
 
-    return error
+@functools.lru_cache(maxsize=8)
+def _cached_error(net_config: Any) -> Callable[[Any, Transitions], jax.Array]:
+    """Jitted ``error(params, transitions)`` per network; the data is an argument, not a baked-in constant."""
+
+    def error(params: Any, data: Transitions) -> jax.Array:
+        action, _ = predict(net_config, params, data.obs, data.next_obs)
+        return jnp.mean(jnp.abs(action - data.actions))
+
+    return jax.jit(error)
+
+
+def _normalized(normalizer: Normalizer, obs: np.ndarray, next_obs: np.ndarray, actions: np.ndarray) -> Transitions:
+    """Raw (s, s', a) as the ensemble's inputs: both states normalized, actions raw (as ``ensemble_transitions``)."""
+    return Transitions(normalizer.normalize(obs), normalizer.normalize(next_obs), jnp.asarray(actions))
 
 
 def load_pairs(path: str, obs_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -201,23 +212,20 @@ def train_ensemble(
         pairs = None if config.holdout_pairs is None else load_pairs(config.holdout_pairs, config.obs_dim, config.action_dim)
 
         def make_monitor(normalizer: Normalizer, mesh: Optional[Mesh]) -> HoldoutMonitor:
-            place = (lambda t: t) if mesh is None else (lambda t: put(t, replicated(mesh)))
-            episodes_fn = train_fn = None
+            fn = lambda t: holdout_error_fn(config, t if mesh is None else put(t, replicated(mesh)))
+            checks = {}  # log name -> error function; the first one is monitored
+            if pairs is not None:
+                checks["holdout_error"] = fn(_normalized(normalizer, *pairs))
             if held_out is not None:
-                data = ensemble_transitions(config, held_out, normalizer)
-                train = ensemble_transitions(config, dataset, normalizer)  # as many training transitions, drawn once
-                n = min(int(data.obs.shape[0]), int(train.obs.shape[0]))
-                rows = np.sort(np.random.default_rng(config.seed).choice(train.obs.shape[0], n, replace=False))
-                episodes_fn = holdout_error_fn(config, place(data))
-                train_fn = holdout_error_fn(config, place(Transitions(*(a[rows] for a in train))))
-            if pairs is None:  # checked on the held-out episodes
-                return HoldoutMonitor(episodes_fn, workdir, config.holdout_every, config.patience, config.min_delta,
-                                      held_out=int(data.obs.shape[0]), train_error_fn=train_fn)
-            obs, next_obs, actions = pairs  # checked on the pairs; held-out episodes, if any, logged beside
-            data = Transitions(normalizer.normalize(obs), normalizer.normalize(next_obs), jnp.asarray(actions))
-            extra = {} if episodes_fn is None else {"episodes_holdout_error": episodes_fn}
-            return HoldoutMonitor(holdout_error_fn(config, place(data)), workdir, config.holdout_every, config.patience,
-                                  config.min_delta, held_out=int(obs.shape[0]), train_error_fn=train_fn, extra_fns=extra)
+                held = raw_transitions(held_out)
+                rows = transition_rows(dataset)  # as many training transitions, drawn once
+                n = min(held[0].shape[0], rows.size)
+                pick = np.sort(np.random.default_rng(config.seed).choice(rows.size, n, replace=False))
+                checks["episodes_holdout_error" if pairs is not None else "holdout_error"] = fn(_normalized(normalizer, *held))
+                checks["train_error"] = fn(_normalized(normalizer, *transitions_at(dataset, rows[pick])))
+            checked = pairs[0].shape[0] if pairs is not None else held[0].shape[0]
+            return HoldoutMonitor(checks.pop("holdout_error"), workdir, config.holdout_every, config.patience,
+                                  config.min_delta, held_out=int(checked), extra_fns=checks)
 
     return train_model(
         config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,

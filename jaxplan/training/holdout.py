@@ -3,8 +3,8 @@
 The training loop calls a ``HoldoutMonitor`` every ``every`` steps (and at the last one). It
 measures ``error_fn(ema_params)``, writes the EMA params of the best check so far to
 ``workdir/best.msgpack`` (an ordinary export: ``load_ensemble`` reads it) and its record to
-``workdir/best.json`` (with a ``train_error_fn``, the same error on as many training transitions
-joins the log beside it), and, with a ``patience``, asks the loop to stop once more than
+``workdir/best.json`` (``extra_fns``, e.g. the same error on as many training transitions, are
+logged beside it and not monitored), and, with a ``patience``, asks the loop to stop once more than
 ``patience`` checks in a row have not improved on the best by ``min_delta`` (flax's
 ``EarlyStopping`` keeps that count). ``best.json`` also holds the count, so a resumed run
 goes on where it stopped.
@@ -51,8 +51,7 @@ class HoldoutMonitor:
     patience: Optional[int] = None  # None: check and keep the best, never stop
     min_delta: float = 0.0
     held_out: int = 0  # transitions checked, for the record
-    train_error_fn: Optional[Callable[[Any], float]] = None  # the same error on as many training transitions (logged)
-    extra_fns: dict = dataclasses.field(default_factory=dict)  # name -> error function, logged beside (not monitored)
+    extra_fns: dict = dataclasses.field(default_factory=dict)  # log name -> error function, logged beside (not monitored)
     stopper: EarlyStopping = dataclasses.field(init=False)
     best_step: Optional[int] = dataclasses.field(init=False, default=None)
 
@@ -104,7 +103,4 @@ class HoldoutMonitor:
             with open(os.path.join(self.workdir, BEST_RECORD), "w") as f:
                 json.dump(record, f, indent=1)
         fields = {"holdout_error": error, "best_step": self.best_step, "best_holdout_error": record["holdout_error"]}
-        if self.train_error_fn is not None:  # the gap to it is how far the model fits its own data better
-            fields["train_error"] = float(self.train_error_fn(ema_params))
-        fields.update({name: float(fn(ema_params)) for name, fn in self.extra_fns.items()})
-        return fields
+        return {**fields, **{name: float(fn(ema_params)) for name, fn in self.extra_fns.items()}}

@@ -146,7 +146,7 @@ def run_loop(
             bar.update(n)
             postfix = dict(loss=f"{record['loss']:.4f}", sps=f"{record['steps_per_s']:.1f}")
             if monitor is not None and monitor.best_step is not None:
-                postfix["best"] = f"{record.get('best_holdout_error', float('nan')):.4f}@{monitor.best_step}"
+                postfix["best"] = f"{monitor.stopper.best_metric:.4f}@{monitor.best_step}"
             bar.set_postfix(**postfix)
             out_of_time = config.max_seconds is not None and time.perf_counter() - started > config.max_seconds
             if step % config.checkpoint_every == 0 or step == total or out_of_time or stop:
