@@ -159,7 +159,7 @@ def trained_table(batch: int, steps: int, dataset_name: str) -> None:
     print(f"\n== {env_name} {dataset}, {batch} episodes x {steps} steps: committed checkpoints ==")
     print(f"   (DD U-Net dim 32 after {dd_steps:,} training steps, far below the paper's budget: see docs/results.md)")
     print(f"{'planner':36s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
-    rows = [("EA-NLL", f"delta={calibrated:.3g}, for 90% saved", calibrated)]
+    rows = [("EA-NLL", f"delta={calibrated:.3g}, 90% calibrated", calibrated)]
     if selected is not None:
         rows.insert(0, ("EA-NLL", f"delta={float(selected):.3g}, by return", float(selected)))
     rows.append(("DD", "", 0.0))
@@ -183,6 +183,8 @@ def trained_table(batch: int, steps: int, dataset_name: str) -> None:
             f"{label:36s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
             f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:>9s}"
         )
+    print("   (90% calibrated: the delta that saved 90% of NFE on full 1000-step validation episodes; the\n"
+          "    demo's short episodes are not what it was calibrated on, so what they save differs)")
     lines = table1_lines(env_name, dataset)
     if lines:
         print(f"\n   Table I for {env_name} {dataset} (docs/results/table1.json, full episodes):")
