@@ -7,13 +7,19 @@
 # nothing is deleted from history); `slim_tree.sh off` puts them back. Run `off` before the tests.
 # LEAN=1 with `on` also leaves out docs/ and jaxplan/assets/policies/ (5.0 MB; only the dataset and PPO
 # scripts read the policies): room for one more 5.7-MB ensemble beside two datasets' diffusers and ensembles.
-# Usage: [LEAN=1] bash tools/device/slim_tree.sh on [PATH ...]|off|size   (PATHs under the models folder to keep)
+# Usage: [LEAN=1] bash tools/device/slim_tree.sh on [PATH ...]|off|size   (PATHs to keep: repo paths or paths under the models folder)
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 case "${1:-}" in
   on) shift; lean=(); [ "${LEAN:-0}" = 1 ] && lean=('!/docs/' '!/jaxplan/assets/policies/')
+      keep=()
+      for p in "$@"; do  # repo paths or paths under the models folder; a missing one is an error, not a silent skip
+        case "$p" in jaxplan/assets/models/*) ;; *) p=jaxplan/assets/models/$p ;; esac
+        git cat-file -e "HEAD:$p" 2>/dev/null || [ -f "$p" ] || { echo "$0: $p: no such model file" >&2; exit 2; }
+        keep+=("/$p")
+      done
       git sparse-checkout set --no-cone '/*' '!/jaxplan/assets/models/' ${lean[@]+"${lean[@]}"} \
-        '/jaxplan/assets/models/*/manifest.json' "${@/#//}" ;;
+        '/jaxplan/assets/models/*/manifest.json' ${keep[@]+"${keep[@]}"} ;;
   off) git sparse-checkout disable ;;
   size) ;;
   *) echo "usage: $0 on [PATH ...]|off|size" >&2; exit 2 ;;
