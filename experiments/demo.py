@@ -183,8 +183,8 @@ def trained_table(batch: int, steps: int, dataset_name: str) -> None:
             f"{label:36s} {score.mean():7.1f} {float(np.mean(res.lengths)):7.1f} {float(np.mean(ps.replans)):10.1f} "
             f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:>9s}"
         )
-    print("   (90% calibrated: the delta that saved 90% of NFE on full 1000-step validation episodes; the\n"
-          "    demo's short episodes are not what it was calibrated on, so what they save differs)")
+    print("   (90% calibrated: the grid's smallest delta that saved at least 90% of NFE over full 1000-step\n"
+          "    validation episodes; the demo's short episodes are not what it was calibrated on, so they save less or more)")
     lines = table1_lines(env_name, dataset)
     if lines:
         print(f"\n   Table I for {env_name} {dataset} (docs/results/table1.json, full episodes):")
