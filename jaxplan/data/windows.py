@@ -249,8 +249,16 @@ def transition_arrays(
     obs, nxt, act = raw_transitions(dataset)
     if obs.shape[0] == 0:
         raise ValueError("no transitions: every episode has a single step and next_observations is absent")
-    actions = jnp.asarray(act) if action_normalizer is None else action_normalizer.normalize(act)
-    return Transitions(obs=normalizer.normalize(obs), next_obs=normalizer.normalize(nxt), actions=actions)
+    return normalize_transitions(obs, nxt, act, normalizer, action_normalizer)
+
+
+def normalize_transitions(
+    obs: np.ndarray, next_obs: np.ndarray, actions: np.ndarray, normalizer: Normalizer,
+    action_normalizer: Normalizer | None = None,
+) -> Transitions:
+    """Host (s_t, s_{t+1}, a_t) as device Transitions: both states normalized, actions raw unless ``action_normalizer``."""
+    act = jnp.asarray(actions) if action_normalizer is None else action_normalizer.normalize(actions)
+    return Transitions(obs=normalizer.normalize(obs), next_obs=normalizer.normalize(next_obs), actions=act)
 
 
 def sample_transitions(arrays: Transitions, rng: jax.Array, batch_size: int) -> Transitions:

@@ -17,7 +17,9 @@ import numpy as np
 import optax
 from jax.sharding import Mesh
 
-from jaxplan.data import Dataset, Normalizer, Transitions, sample_transitions, split_episodes, transition_arrays
+from jaxplan.data import (
+    Dataset, Normalizer, Transitions, normalize_transitions, sample_transitions, split_episodes, transition_arrays,
+)
 from jaxplan.data.windows import raw_transitions, transition_rows, transitions_at
 from jaxplan.distributed import check_divisible, put, replicated
 from jaxplan.nets import ensemble_loss, make_ensemble, predict
@@ -148,11 +150,6 @@ def _cached_error(net_config: Any) -> Callable[[Any, Transitions], jax.Array]:
     return jax.jit(error)
 
 
-def _normalized(normalizer: Normalizer, obs: np.ndarray, next_obs: np.ndarray, actions: np.ndarray) -> Transitions:
-    """Raw (s, s', a) as the ensemble's inputs: both states normalized, actions raw (as ``ensemble_transitions``)."""
-    return Transitions(normalizer.normalize(obs), normalizer.normalize(next_obs), jnp.asarray(actions))
-
-
 def load_pairs(path: str, obs_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw (observations, next_observations, actions) from an .npz of held-out pairs; clear errors on a bad file."""
     if not os.path.isfile(path):
@@ -212,20 +209,21 @@ def train_ensemble(
         pairs = None if config.holdout_pairs is None else load_pairs(config.holdout_pairs, config.obs_dim, config.action_dim)
 
         def make_monitor(normalizer: Normalizer, mesh: Optional[Mesh]) -> HoldoutMonitor:
-            fn = lambda t: holdout_error_fn(config, t if mesh is None else put(t, replicated(mesh)))
-            checks = {}  # log name -> error function; the first one is monitored
-            if pairs is not None:
-                checks["holdout_error"] = fn(_normalized(normalizer, *pairs))
-            if held_out is not None:
-                held = raw_transitions(held_out)
-                rows = transition_rows(dataset)  # as many training transitions, drawn once
-                n = min(held[0].shape[0], rows.size)
-                pick = np.sort(np.random.default_rng(config.seed).choice(rows.size, n, replace=False))
-                checks["episodes_holdout_error" if pairs is not None else "holdout_error"] = fn(_normalized(normalizer, *held))
-                checks["train_error"] = fn(_normalized(normalizer, *transitions_at(dataset, rows[pick])))
-            checked = pairs[0].shape[0] if pairs is not None else held[0].shape[0]
-            return HoldoutMonitor(checks.pop("holdout_error"), workdir, config.holdout_every, config.patience,
-                                  config.min_delta, held_out=int(checked), extra_fns=checks)
+            def check(obs: np.ndarray, next_obs: np.ndarray, actions: np.ndarray) -> Callable[[Any], jax.Array]:
+                data = normalize_transitions(obs, next_obs, actions, normalizer)
+                return holdout_error_fn(config, data if mesh is None else put(data, replicated(mesh)))
+
+            held = None if held_out is None else raw_transitions(held_out)
+            monitored = pairs if pairs is not None else held  # the pairs when given, else the held-out episodes
+            extra = {}  # logged beside, not monitored
+            if held is not None:
+                if pairs is not None:
+                    extra["episodes_holdout_error"] = check(*held)
+                rows = transition_rows(dataset)  # as many training transitions as held out, drawn once
+                pick = np.random.default_rng(config.seed).choice(rows.size, min(held[0].shape[0], rows.size), replace=False)
+                extra["train_error"] = check(*transitions_at(dataset, rows[np.sort(pick)]))
+            return HoldoutMonitor(check(*monitored), workdir, config.holdout_every, config.patience, config.min_delta,
+                                  held_out=int(monitored[0].shape[0]), extra_fns=extra)
 
     return train_model(
         config, dataset, workdir, meta, init_ensemble_state, ensemble_transitions,
