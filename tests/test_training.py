@@ -402,6 +402,31 @@ def test_early_stopping_stops_after_patience_and_stays_stopped(tmp_path):
         train_ensemble(config.replace(holdout_fraction=0.5), data, str(tmp_path), progress=False)
 
 
+def test_a_resume_from_before_the_last_checks_counts_each_check_once(tmp_path):
+    from jaxplan.data import fit_normalizer
+    from jaxplan.training import HoldoutMonitor
+
+    errors = iter([1.0, 0.5, 0.6, 0.7, 0.6, 0.7, 0.8])  # the checks at 10..40, then 30..50 redone after the resume
+    normalizer = fit_normalizer("gaussian", np.random.default_rng(0).normal(size=(16, 3)))
+    params = {"w": np.zeros(2, np.float32)}
+
+    def monitor():
+        return HoldoutMonitor(lambda p: next(errors), str(tmp_path), every=10, patience=2)
+
+    first = monitor()
+    for step in (10, 20, 30, 40):
+        first.check(step, params, normalizer, {"step": step})
+    assert first.best_step == 20 and int(first.stopper.patience_count) == 2 and not first.should_stop
+    again = monitor().resume(20)  # the checkpoint is at 20: the checks at 30 and 40 are redone, not counted twice
+    assert again.best_step == 20 and int(again.stopper.patience_count) == 0 and again.history == [[10, 1.0], [20, 0.5]]
+    for step in (30, 40):
+        again.check(step, params, normalizer, {"step": step})
+        assert not again.should_stop
+    again.check(50, params, normalizer, {"step": 50})
+    assert again.should_stop and again.best_step == 20  # the third check without improvement exceeds patience 2
+    assert [s for s, _ in monitor().resume().history] == [10, 20, 30, 40, 50]
+
+
 def test_holdout_pairs_are_what_the_checks_measure(tmp_path):
     from jaxplan.training.ensemble import holdout_error_fn
 

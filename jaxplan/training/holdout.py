@@ -6,8 +6,9 @@ measures ``error_fn(ema_params)``, writes the EMA params of the best check so fa
 ``workdir/best.json`` (``extra_fns``, e.g. the same error on as many training transitions, are
 logged beside it and not monitored), and, with a ``patience``, asks the loop to stop once more than
 ``patience`` checks in a row have not improved on the best by ``min_delta`` (flax's
-``EarlyStopping`` keeps that count). ``best.json`` also holds the count, so a resumed run
-goes on where it stopped.
+``EarlyStopping`` keeps that count). ``best.json`` also holds every check's (step, error), so a
+run resumed from a checkpoint at step S replays the checks up to S and redoes the later ones,
+counting each check once.
 
 The best model is kept in its own file rather than through orbax's ``best_fn`` retention: with
 ``best_fn`` orbax may delete the newest checkpoint, which resuming needs.
@@ -54,6 +55,7 @@ class HoldoutMonitor:
     extra_fns: dict = dataclasses.field(default_factory=dict)  # log name -> error function, logged beside (not monitored)
     stopper: EarlyStopping = dataclasses.field(init=False)
     best_step: Optional[int] = dataclasses.field(init=False, default=None)
+    history: list = dataclasses.field(init=False, default_factory=list)  # [step, error] of every check so far
 
     def __post_init__(self) -> None:
         # flax's patience is the count of non-improving checks tolerated; None here means "never stop".
@@ -64,17 +66,36 @@ class HoldoutMonitor:
         """True once ``patience`` is set and exceeded."""
         return self.patience is not None and bool(self.stopper.should_stop)
 
-    def resume(self) -> "HoldoutMonitor":
-        """Picks up the best error and the count of checks without improvement from ``best.json``, if any."""
+    def resume(self, step: Optional[int] = None) -> "HoldoutMonitor":
+        """Picks up the checks up to ``step`` (the resumed checkpoint's; None: all) from ``best.json``, if any.
+
+        The checks past ``step`` are dropped, since the resumed run redoes them; a ``best.json``
+        written before the record kept its checks resumes its count as saved.
+        """
         saved = read_best(self.workdir)
-        if saved is not None:
+        if saved is None:
+            return self
+        if "checks" not in saved:
             self.best_step = int(saved["step"])
             self.stopper = self.stopper.replace(
                 best_metric=float(saved["holdout_error"]),
                 patience_count=int(saved["checks_since_best"]),
                 should_stop=bool(saved["stopped"]) and self.patience is not None,
             )
+            return self
+        for s, error in saved["checks"]:
+            if step is None or s <= step:
+                self._update(int(s), float(error))
         return self
+
+    def _update(self, step: int, error: float) -> bool:
+        """Counts one check; True if it is the best so far."""
+        self.stopper = self.stopper.update(error)
+        self.history.append([step, error])
+        improved = bool(self.stopper.has_improved)
+        if improved:
+            self.best_step = step
+        return improved
 
     def next_check(self, step: int) -> int:
         """The first check step after ``step``."""
@@ -85,16 +106,14 @@ class HoldoutMonitor:
         error = float(self.error_fn(ema_params))
         if not math.isfinite(error):
             raise FloatingPointError(f"held-out error is {error} at step {step}")
-        self.stopper = self.stopper.update(error)
-        improved = bool(self.stopper.has_improved)
-        if improved:
-            self.best_step = step
+        improved = self._update(step, error)
         record = {
             "step": self.best_step,
             "holdout_error": float(self.stopper.best_metric),
             "checks_since_best": int(self.stopper.patience_count),
             "stopped": self.should_stop,
             "held_out_transitions": self.held_out,
+            "checks": self.history,
         }
         if is_main_process():
             if improved:

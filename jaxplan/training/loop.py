@@ -216,7 +216,7 @@ def train_model(
             state, data = put((state, data), sharding)
         monitor = None if make_monitor is None else make_monitor(normalizer, mesh)
         if monitor is not None and resume is not None:
-            monitor.resume()
+            monitor.resume(resume)
         return run_loop(state, chunk, data, config, ckpt, normalizer, meta, progress, desc, monitor)
     finally:
         ckpt.close()
