@@ -9,4 +9,5 @@ stage() { local t; t=$(left "$1"); shift; if [ "$t" -le 10 ]; then echo "skipped
 # Session 10 lost a whole call to mujoco 4.1.0 next to mujoco-core 4.0.1: fail at once on a bad wheel
 # set (make .whl with prepare.sh, i.e. fetch-wheels.sh *after* `pip install -e .` on the CPU machine);
 # session 13 lost one to gymnasium.envs.mujoco's glfw import, hence the submodule.
-python3 -c "import mujoco, mujoco.mjx, brax, gymnasium.envs.mujoco" > /tmp/logs/preflight.log 2>&1 || { echo "preflight failed:"; grep -v warp /tmp/logs/preflight.log | tail -3; exit 1; }
+# PREFLIGHT=0 skips it for calls that carry no wheels (diffuser training imports none of them).
+[ "${PREFLIGHT:-1}" = 0 ] || python3 -c "import mujoco, mujoco.mjx, brax, gymnasium.envs.mujoco" > /tmp/logs/preflight.log 2>&1 || { echo "preflight failed:"; grep -v warp /tmp/logs/preflight.log | tail -3; exit 1; }
