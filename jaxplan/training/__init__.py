@@ -15,6 +15,7 @@ from jaxplan.training.config import ensemble_config_from_dict as ensemble_config
 from jaxplan.training.diffuser import diffuser_chunk as diffuser_chunk
 from jaxplan.training.diffuser import diffuser_window_data as diffuser_window_data
 from jaxplan.training.diffuser import export_diffuser as export_diffuser
+from jaxplan.training.diffuser import dataset_loss as dataset_loss
 from jaxplan.training.diffuser import init_diffuser_state as init_diffuser_state
 from jaxplan.training.diffuser import load_diffuser as load_diffuser
 from jaxplan.training.diffuser import make_diffuser_step as make_diffuser_step
@@ -62,6 +63,7 @@ __all__ = [
     "ensemble_config_from_dict",
     "ensemble_transitions",
     "export_diffuser",
+    "dataset_loss",
     "export_ensemble",
     "init_diffuser_state",
     "init_ensemble_state",

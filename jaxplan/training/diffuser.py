@@ -36,6 +36,7 @@ __all__ = [
     "train_diffuser",
     "load_diffuser",
     "export_diffuser",
+    "dataset_loss",
 ]
 
 
@@ -179,3 +180,36 @@ def export_diffuser(workdir: str, path: str, step: Optional[int] = None, param_d
     """Writes a workdir's EMA params, normalizer and config to one file; returns its bytes (about half with ``param_dtype="bfloat16"``)."""
     _, params, normalizer = load_diffuser(workdir, step)
     return export_model(path, read_meta(workdir, step), params, normalizer, param_dtype)
+
+
+def dataset_loss(
+    config: DiffuserTrainConfig,
+    params: Any,
+    normalizer: Normalizer,
+    dataset: Dataset,
+    batches: int = 16,
+    batch_size: int = 256,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Mean denoising loss (and its standard error over ``batches``) of ``params`` on ``dataset``'s windows.
+
+    The training loss (random noise level, condition dropout, inpainted first state) on
+    ``batches`` x ``batch_size`` windows drawn with ``seed``, built under ``normalizer`` (the
+    model's own, so a held-out file is seen as the model sees its inputs). On the training file
+    it is what the training loss measures; on held-out episodes of the same policies it shows how
+    far the model has memorised its windows rather than learnt their distribution.
+    """
+    if batches < 2 or batch_size < 1:
+        raise ValueError(f"batches must be >= 2 and batch_size >= 1, got {batches}, {batch_size}")
+    check_dataset(config.env, config.obs_dim, config.action_dim, dataset)
+    net = make_unet(config.unet_config)
+    loss_fn = jax.jit(make_diffusion_loss(net.apply, make_schedule(config.diffusion_steps), config.condition_dropout))
+    data = diffuser_window_data(config, dataset, normalizer)
+    keys = jax.random.split(jax.random.PRNGKey(seed), 2 * batches)
+    losses = []
+    for i in range(batches):
+        x0, returns = sample_windows(data, keys[2 * i], batch_size)
+        losses.append(float(loss_fn(params, keys[2 * i + 1], x0, returns)))
+    mean = sum(losses) / batches
+    var = sum((x - mean) ** 2 for x in losses) / (batches - 1)
+    return mean, (var / batches) ** 0.5
