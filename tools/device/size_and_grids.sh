@@ -21,7 +21,7 @@ SIZES=${SIZES-runs/device_models/dd_hopper-medium_dim32.msgpack runs/device_mode
 SIZE_ENV=${SIZE_ENV:-hopper}; SIZE_DATASET=${SIZE_DATASET:-medium}
 SIZE_ENS=${SIZE_ENS:-$A/$SIZE_ENV-$SIZE_DATASET/ensemble_nll.msgpack}
 names=($GRIDS); PAR=${PAR:-${#names[@]}}; [ ${#names[@]} -eq 0 ] && PAR=0
-export GFRAC=$(python3 -c "print(round(0.9 / ($PAR + 1), 2))")
+export GFRAC=${GFRAC:-$(python3 -c "print(round(0.9 / ($PAR + 1), 2))")}  # GFRAC=: set it when another script shares the GPU
 ls -la runs/device_models 2>/dev/null
 pids=()
 for (( q = 0; q < PAR; q++ )); do

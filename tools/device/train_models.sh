@@ -31,7 +31,7 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/logs
 DEADLINE=${DEADLINE:-450}; source tools/device/clock.sh  # left, stage, the wheel preflight
 DDS=${DDS:-hopper:.data/hopper-medium-expert.hdf5:jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack}
 n_dd=$(echo $DDS | wc -w); n_jobs=$(( n_dd + 1 ))
-FRAC=$(python3 -c "print(round(0.9 / $n_jobs, 2))")
+FRAC=${FRAC:-$(python3 -c "print(round(0.9 / $n_jobs, 2))")}  # FRAC=: set it when another script shares the GPU
 # Budget: what is left, minus a minute for the first compile, the last checkpoint and the export.
 TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - 70 ))}
 [ "$TRAIN_SECONDS" -ge 10 ] || { echo "DEADLINE leaves no training time ($TRAIN_SECONDS s)"; exit 1; }
