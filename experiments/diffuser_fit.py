@@ -36,7 +36,7 @@ def plot(rows: list[dict], files: list[str], path: str) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(max(5, 1.8 * len(rows) * len(files) / 2 + 2), 3.6))
+    fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(rows) * len(files) + 1.5), 4.0))
     width = 0.8 / len(files)
     x = np.arange(len(rows))
     for j, f in enumerate(files):
@@ -44,7 +44,7 @@ def plot(rows: list[dict], files: list[str], path: str) -> None:
         ses = [r["losses"][f]["se"] for r in rows]
         label = os.path.basename(f) + (" (training file)" if j == 0 else " (held out)")
         ax.bar(x + (j - (len(files) - 1) / 2) * width, means, width, yerr=ses, label=label)
-    ax.set_xticks(x, [os.path.basename(r["diffuser"]) for r in rows], fontsize=8)
+    ax.set_xticks(x, [r["label"] for r in rows], fontsize=8, rotation=15, ha="right")
     ax.set_ylabel("denoising loss")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -61,15 +61,19 @@ def main(argv=None) -> int:
     p.add_argument("--held-out", nargs="+", required=True, help="files of episodes the diffusers never saw")
     p.add_argument("--batches", type=positive_int, default=16)
     p.add_argument("--batch-size", type=positive_int, default=256)
+    p.add_argument("--labels", nargs="+", default=None, help="one short name per --diffuser for the plot (default: file names)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/diffuser_fit")
     args = p.parse_args(argv)
     if args.batches < 2:
         p.error("argument --batches: must be >= 2 (the standard error needs two)")
+    if args.labels is not None and len(args.labels) != len(args.diffuser):
+        p.error(f"argument --labels: {len(args.labels)} labels for {len(args.diffuser)} diffusers")
+    labels = args.labels or [os.path.basename(d) for d in args.diffuser]
     files = [args.dataset, *args.held_out]
     datasets = {f: load_env_dataset(f, args.env) for f in files}
     rows = []
-    for path in args.diffuser:
+    for path, label in zip(args.diffuser, labels):
         config, params, normalizer = load_diffuser(path)
         if config.env != args.env:
             raise SystemExit(f"{path}: a {config.env} diffuser, not {args.env}")
@@ -77,7 +81,7 @@ def main(argv=None) -> int:
         for f in files:
             mean, se = dataset_loss(config, params, normalizer, datasets[f], args.batches, args.batch_size, args.seed)
             losses[f] = {"mean": mean, "se": se, "transitions": len(datasets[f])}
-        rows.append({"diffuser": path, "losses": losses,
+        rows.append({"diffuser": path, "label": label, "losses": losses,
                      "held_out_over_training": [losses[f]["mean"] / losses[args.dataset]["mean"] for f in args.held_out]})
     os.makedirs(args.out, exist_ok=True)
     plot(rows, files, os.path.join(args.out, "diffuser_fit.png"))

@@ -14,6 +14,7 @@ from jaxplan.training import (
     Checkpointer,
     CheckpointMismatchError,
     DiffuserTrainConfig,
+    dataset_loss,
     EnsembleTrainConfig,
     ema_update,
     export_diffuser,
@@ -185,12 +186,23 @@ def test_ema_follows_the_schedule():
 
 def test_diffuser_loss_decreases(dataset, tmp_path):
     config = TINY_DD.replace(steps=240, checkpoint_every=240)
-    train_diffuser(config, dataset, str(tmp_path), progress=False)
+    state = train_diffuser(config, dataset, str(tmp_path), progress=False)
     log = read_log(str(tmp_path))
     assert [r["step"] for r in log] == list(range(4, 241, 4))
     first = np.mean([r["loss"] for r in log[:5]])
     last = np.mean([r["loss"] for r in log[-5:]])
     assert last < 0.8 * first, (first, last)
+    # dataset_loss measures what training lowered, reproducibly
+    _, _, normalizer = load_diffuser(str(tmp_path))
+    params = state.params  # (the EMA's 0.995 lags far behind over 240 steps)
+    untrained = init_diffuser_state(config).params
+    seen, seen_se = dataset_loss(config, params, normalizer, dataset, batches=4, batch_size=64)
+    fresh, _ = dataset_loss(config, untrained, normalizer, dataset, batches=4, batch_size=64)
+    assert seen < 0.8 * fresh, (seen, fresh)
+    assert 0 < seen_se < seen
+    assert dataset_loss(config, params, normalizer, dataset, batches=4, batch_size=64) == (seen, seen_se)
+    with pytest.raises(ValueError, match="batches must be >= 2"):
+        dataset_loss(config, params, normalizer, dataset, batches=1)
 
 
 def test_diffuser_checkpoint_round_trip_is_bit_exact(dd_run, tmp_path):
@@ -526,6 +538,33 @@ def test_plan_quality_start_rows_are_episode_starts(dataset):
     assert len(two) == 2 and set(two.tolist()) <= {1, 7, 21} and two[0] < two[1]
     with pytest.raises(SystemExit, match="two steps"):
         plan_quality.start_rows(dataclasses.replace(d, terminals=np.ones(len(dataset), bool)), 4, 0)
+
+
+def test_diffuser_fit_script_reports_dataset_loss_per_file(dd_run, dataset, tmp_path):
+    """experiments/diffuser_fit.py: each file's loss is dataset_loss's under the model's normaliser, and the ratio theirs."""
+    import json
+
+    import diffuser_fit
+    train, held = tmp_path / "train.hdf5", tmp_path / "held.hdf5"
+    save_d4rl(dataset, train)
+    save_d4rl(toy_dataset(seed=1), held)
+    out = tmp_path / "fit"
+    argv = ["--env", "hopper", "--diffuser", dd_run[0], "--dataset", str(train), "--held-out", str(held),
+            "--batches", "3", "--batch-size", "16", "--out", str(out)]
+    assert diffuser_fit.main(argv) == 0
+    row = json.loads((out / "diffuser_fit.json").read_text())["rows"][0]
+    config, params, normalizer = load_diffuser(dd_run[0])
+    for f, d in ((str(train), dataset), (str(held), toy_dataset(seed=1))):
+        assert (row["losses"][f]["mean"], row["losses"][f]["se"]) == dataset_loss(config, params, normalizer, d, 3, 16)
+    assert row["held_out_over_training"] == [row["losses"][str(held)]["mean"] / row["losses"][str(train)]["mean"]]
+    assert (out / "diffuser_fit.png").stat().st_size > 0
+    assert row["label"] == os.path.basename(dd_run[0])
+    with pytest.raises(SystemExit):
+        diffuser_fit.main(argv[:-4] + ["--batches", "1", "--out", str(out)])
+    with pytest.raises(SystemExit):  # a label per diffuser
+        diffuser_fit.main(argv + ["--labels", "a", "b"])
+    with pytest.raises(ValueError, match="another environment"):  # hopper files for a walker2d run
+        diffuser_fit.main(["--env", "walker2d"] + argv[2:])
 
 
 def test_plan_quality_script_measures_the_plans_first_step(dd_run, ens_run, dataset, tmp_path):
