@@ -182,6 +182,13 @@ def export_diffuser(workdir: str, path: str, step: Optional[int] = None, param_d
     return export_model(path, read_meta(workdir, step), params, normalizer, param_dtype)
 
 
+@functools.lru_cache(maxsize=8)
+def _cached_eval_loss(key: DiffuserTrainConfig) -> Callable[..., jax.Array]:
+    """The jitted float32 ``loss_fn(params, rng, x0, returns)`` of one network and schedule."""
+    net = make_unet(key.unet_config)
+    return jax.jit(make_diffusion_loss(net.apply, make_schedule(key.diffusion_steps), key.condition_dropout))
+
+
 def dataset_loss(
     config: DiffuserTrainConfig,
     params: Any,
@@ -202,8 +209,7 @@ def dataset_loss(
     if batches < 2 or batch_size < 1:
         raise ValueError(f"batches must be >= 2 and batch_size >= 1, got {batches}, {batch_size}")
     check_dataset(config.env, config.obs_dim, config.action_dim, dataset)
-    net = make_unet(config.unet_config)
-    loss_fn = jax.jit(make_diffusion_loss(net.apply, make_schedule(config.diffusion_steps), config.condition_dropout))
+    loss_fn = _cached_eval_loss(compile_key(config))
     data = diffuser_window_data(config, dataset, normalizer)
     keys = jax.random.split(jax.random.PRNGKey(seed), 2 * batches)
     losses = []
