@@ -12,10 +12,10 @@ from jaxplan.training.config import EnsembleTrainConfig as EnsembleTrainConfig
 from jaxplan.training.config import config_to_dict as config_to_dict
 from jaxplan.training.config import diffuser_config_from_dict as diffuser_config_from_dict
 from jaxplan.training.config import ensemble_config_from_dict as ensemble_config_from_dict
+from jaxplan.training.diffuser import dataset_loss as dataset_loss
 from jaxplan.training.diffuser import diffuser_chunk as diffuser_chunk
 from jaxplan.training.diffuser import diffuser_window_data as diffuser_window_data
 from jaxplan.training.diffuser import export_diffuser as export_diffuser
-from jaxplan.training.diffuser import dataset_loss as dataset_loss
 from jaxplan.training.diffuser import init_diffuser_state as init_diffuser_state
 from jaxplan.training.diffuser import load_diffuser as load_diffuser
 from jaxplan.training.diffuser import make_diffuser_step as make_diffuser_step
@@ -55,6 +55,7 @@ __all__ = [
     "config_to_dict",
     "create_train_state",
     "dataset_fingerprint",
+    "dataset_loss",
     "diffuser_chunk",
     "diffuser_config_from_dict",
     "diffuser_window_data",
@@ -63,7 +64,6 @@ __all__ = [
     "ensemble_config_from_dict",
     "ensemble_transitions",
     "export_diffuser",
-    "dataset_loss",
     "export_ensemble",
     "init_diffuser_state",
     "init_ensemble_state",
