@@ -11,8 +11,8 @@ first state inpainted) on windows of --dataset (its training file) and of each -
 diffuser's own normaliser, with the same noise draws for every model. A held-out loss several times
 the training loss means the model reproduces its training windows rather than the policies'
 distribution, and its plans will not generalise to states the episodes reach off those windows
-(session 65: hopper medium-expert's committed diffuser, 0.021 on its 60,000 transitions, 0.091 on
-held-out ones). Writes diffuser_fit.json and a bar chart diffuser_fit.png.
+(session 65: hopper medium-expert's committed diffuser, 0.0211 on a regenerated twin of its 60,000
+training transitions, 0.0869 on held-out ones). Writes diffuser_fit.json and a bar chart diffuser_fit.png.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import statistics
 from typing import Any, Callable, Optional, Sequence
 
 import jax
@@ -216,6 +217,4 @@ def dataset_loss(
     for i in range(batches):
         x0, returns = sample_windows(data, keys[2 * i], batch_size)
         losses.append(float(loss_fn(params, keys[2 * i + 1], x0, returns)))
-    mean = sum(losses) / batches
-    var = sum((x - mean) ** 2 for x in losses) / (batches - 1)
-    return mean, (var / batches) ** 0.5
+    return statistics.fmean(losses), statistics.stdev(losses) / batches**0.5
