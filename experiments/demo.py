@@ -3,7 +3,7 @@
 1. Runs B hopper and walker2d episodes in parallel with a random policy and a PD controller
    and prints return, length and D4RL normalized score.
 2. Plans with the committed checkpoints of one dataset (jaxplan/assets/models/<env>-<dataset>/,
-   default hopper medium-expert, the best trained: DD 86.3 over 50 full episodes; `--dataset NAME`
+   default hopper medium-expert, the best trained: DD 102.3 over 50 full episodes; `--dataset NAME`
    for any of the six, whose manifests all name their thresholds), replanning every step (DD) or
    only when the ensemble is uncertain (Ensemble Action at the manifest's two thresholds: the one
    chosen by return on validation seeds and the one calibrated for 90% saved NFE), and prints

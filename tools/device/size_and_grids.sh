@@ -7,7 +7,7 @@
 # same seeds for each) for every diffuser in SIZES (paths; default the first call's dim-32 and dim-128
 # hopper-medium runs from scratch), with the committed ensemble SIZE_ENS.
 # $OUT: summary.md (every grid's and evaluation's table), results.tar (their JSON, plots and logs).
-# Env: GRIDS, PAR (grid queues), DEADLINE, SIZES, SIZE_ENV, SIZE_DATASET, SIZE_ENS, SIZE_DELTA, SIZE_EPISODES,
+# Env: GRIDS, PAR (grid queues, default 1), DEADLINE, SIZES, SIZE_ENV, SIZE_DATASET, SIZE_ENS, SIZE_DELTA, SIZE_EPISODES,
 # GRID_ARGS (more evaluate_grid.py flags for every grid, e.g. "--target-return 0.7").
 set -u
 OUT=${OUT:-/tmp/out}; rm -rf /tmp/summary.md /tmp/grid /tmp/size /tmp/logs  # the first call's, already back
@@ -20,7 +20,10 @@ GRIDS=${GRIDS-hopper-medium-expert:nll hopper-medium-expert:mse}  # GRIDS= (empt
 SIZES=${SIZES-runs/device_models/dd_hopper-medium_dim32.msgpack runs/device_models/dd_hopper-medium_dim128.msgpack}  # SIZES= : none
 SIZE_ENV=${SIZE_ENV:-hopper}; SIZE_DATASET=${SIZE_DATASET:-medium}
 SIZE_ENS=${SIZE_ENS:-$A/$SIZE_ENV-$SIZE_DATASET/ensemble_nll.msgpack}
-names=($GRIDS); PAR=${PAR:-${#names[@]}}; [ ${#names[@]} -eq 0 ] && PAR=0
+# PAR defaults to 1 (one grid after another): side by side each grid ran 2-3x slower, so two took longer
+# than one after the other (session 64: 464 s beside another on a fresh H100, 148-229 s alone warm;
+# session 66: two side by side were cut at 400 of 1,000 steps after 301 s, one alone took 187-197 s, H200).
+names=($GRIDS); PAR=${PAR:-1}; [ ${#names[@]} -eq 0 ] && PAR=0
 export GFRAC=${GFRAC:-$(python3 -c "print(round(0.9 / ($PAR + 1), 2))")}  # GFRAC=: set it when another script shares the GPU
 ls -la runs/device_models 2>/dev/null
 pids=()

@@ -2,7 +2,7 @@
 # Issue 6, second of two back-to-back device calls (after tools/device/table1_train.sh, on the still-warm
 # machine): Table I's grids (experiments/evaluate_grid.py, NLL ensemble) for the datasets in GRIDS
 # (default the two the first call leaves: hopper-ME on its committed diffuser, walker2d-MR), in PAR
-# queues side by side on the one GPU (default one each), each cut to what is left of DEADLINE. Diffusers from runs/device_models/dd_<env>-<dataset>.msgpack (the
+# queues side by side on the one GPU (default 1: one after another), each cut to what is left of DEADLINE. Diffusers from runs/device_models/dd_<env>-<dataset>.msgpack (the
 # first call's, kept on the warm machine), else .data/dd/ (carried), else the committed one; the committed
 # NLL ensembles (for the default: `slim_tree.sh on` keeping hopper-medium-expert/diffuser_dim32.msgpack and
 # both datasets' ensemble_nll.msgpack, 41 MiB with the wheels, measured); the persistent XLA cache in runs/jax_cache/ (hopper's and walker2d's
@@ -18,7 +18,7 @@ export JAX_COMPILATION_CACHE_DIR=$PWD/runs/jax_cache JAX_PERSISTENT_CACHE_MIN_CO
 A=jaxplan/assets/models
 source tools/device/grid_lib.sh  # grid ENV DS DD ENS CAP [ARGS...]
 GRIDS=${GRIDS:-hopper-medium-expert walker2d-medium-replay}
-n=$(echo $GRIDS | wc -w); PAR=${PAR:-$n}
+PAR=${PAR:-1}  # one grid after another: side by side each ran 2-3x slower (size_and_grids.sh says where measured)
 export GFRAC=$(python3 -c "print(round(0.9 / $PAR, 2))")
 ls runs/device_models runs/jax_cache 2>/dev/null | head -20
 # PAR queues, the grids dealt to them in GRIDS' order; each queue runs its grids one after another.
