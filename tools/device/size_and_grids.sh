@@ -21,8 +21,9 @@ SIZES=${SIZES-runs/device_models/dd_hopper-medium_dim32.msgpack runs/device_mode
 SIZE_ENV=${SIZE_ENV:-hopper}; SIZE_DATASET=${SIZE_DATASET:-medium}
 SIZE_ENS=${SIZE_ENS:-$A/$SIZE_ENV-$SIZE_DATASET/ensemble_nll.msgpack}
 # PAR defaults to 1 (one grid after another): side by side each grid ran 2-3x slower, so two took longer
-# than one after the other (session 64: 464 s beside another on a fresh H100, 148-229 s alone warm;
-# session 66: two side by side were cut at 400 of 1,000 steps after 301 s, one alone took 187-197 s, H200).
+# than one after the other (session 64, H100: hopper medium-expert's grid took 464 s beside another as a
+# fresh machine's first call, hopper medium's and walker2d medium-expert's 148 and 229 s alone once warm;
+# session 66, H200: the same two grids side by side were cut at 400 of 1,000 steps after 301 s, alone they took 187 and 197 s).
 names=($GRIDS); PAR=${PAR:-1}; [ ${#names[@]} -eq 0 ] && PAR=0
 export GFRAC=${GFRAC:-$(python3 -c "print(round(0.9 / ($PAR + 1), 2))")}  # GFRAC=: set it when another script shares the GPU
 ls -la runs/device_models 2>/dev/null
