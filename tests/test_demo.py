@@ -14,7 +14,11 @@ def test_demo_offers_the_datasets_with_thresholds():
     assert {r["method"] for r in rows} >= {"dd", "static", "ea_nll", "ea_calibrated"}
     assert demo.table1_rows("hopper", "no-such-dataset") == []
     lines = demo.table1_lines("hopper", "medium")
-    assert len(lines) == len(rows) and any("ea_nll" in line and "delta=0.05" in line for line in lines)
+    assert len(lines) == len(rows)
+    for row, line in zip(rows, lines):  # each line shows its own row's method, delta and return
+        assert line.split()[0] == row["method"] and f"{row['return_mean']:.1f}" in line
+        assert ("delta=" in line) == (row["delta"] is not None)
+        assert row["delta"] is None or f"delta={row['delta']:.3g}" in line
     assert all("episodes (" in line and "git " in line for line in lines)
 
 
