@@ -3,10 +3,10 @@
 1. Runs B hopper and walker2d episodes in parallel with a random policy and a PD controller
    and prints return, length and D4RL normalized score.
 2. Plans with the committed checkpoints of one dataset (jaxplan/assets/models/<env>-<dataset>/,
-   default hopper medium-expert, the best trained: DD 102.3 over 50 full episodes; `--dataset NAME`
+   default hopper medium-expert, the best trained: DD 102.4 over 50 full episodes; `--dataset NAME`
    for any of the six, whose manifests all name their thresholds), replanning every step (DD) or
-   only when the ensemble is uncertain (Ensemble Action at the manifest's two thresholds: the one
-   chosen by return on validation seeds and the one calibrated for 90% saved NFE), and prints
+   only when the ensemble is uncertain (Ensemble Action at the manifest's two thresholds, one row when
+   they are the same: the one chosen by return on validation seeds and the one calibrated for 90% saved NFE), and prints
    return, replans, saved NFE and wall-clock side by side, then that dataset's Table I rows (full
    1000-step episodes) from docs/results/table1.json when the checkout has it. `--untrained` shows
    the same accounting with tiny random-weight planners and a delta sweep in one batch instead.
@@ -160,7 +160,10 @@ def trained_table(batch: int, steps: int, dataset_name: str) -> None:
     print(f"   (DD U-Net dim 32 after {dd_steps:,} training steps, far below the paper's budget: see docs/results.md)")
     print(f"{'planner':36s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
     rows = [("EA-NLL", f"delta={calibrated:.3g}, 90% calibrated", calibrated)]
-    if selected is not None:
+    both = selected is not None and float(selected) == calibrated  # one threshold both ways: one row
+    if both:
+        rows = [("EA-NLL", f"delta={calibrated:.3g}, both rules", calibrated)]
+    elif selected is not None:
         rows.insert(0, ("EA-NLL", f"delta={float(selected):.3g}, by return", float(selected)))
     rows.append(("DD", "", 0.0))
     runs = {}
@@ -184,7 +187,8 @@ def trained_table(batch: int, steps: int, dataset_name: str) -> None:
             f"{float(np.mean(saved_nfe(ps))):9.1%} {dt / steps:8.4f} {comp:>9s}"
         )
     print("   (90% calibrated: the grid's smallest delta that saved at least 90% of NFE over full 1000-step\n"
-          "    validation episodes; the demo's short episodes are not what it was calibrated on, so they save less or more)")
+          "    validation episodes; the demo's short episodes are not what it was calibrated on, so they save less or more"
+          + (";\n    both rules: the delta chosen by return on validation is also the calibrated one)" if both else ")"))
     lines = table1_lines(env_name, dataset)
     if lines:
         print(f"\n   Table I for {env_name} {dataset} (docs/results/table1.json, full episodes):")
