@@ -143,6 +143,18 @@ def table1_lines(env: str, dataset: str) -> list[str]:
     return lines
 
 
+def planner_rows(calibrated: float, selected: float | None) -> list[tuple[str, str, float]]:
+    """The demo's planner rows (name, note, delta): EA-NLL at each manifest threshold, one row if they agree, then DD."""
+    if selected is None:
+        rows = [("EA-NLL", f"delta={calibrated:.3g}, 90% calibrated", calibrated)]
+    elif float(selected) == calibrated:
+        rows = [("EA-NLL", f"delta={calibrated:.3g}, both rules", calibrated)]
+    else:
+        rows = [("EA-NLL", f"delta={float(selected):.3g}, by return", float(selected)),
+                ("EA-NLL", f"delta={calibrated:.3g}, 90% calibrated", calibrated)]
+    return rows + [("DD", "", 0.0)]
+
+
 def trained_table(batch: int, steps: int, dataset_name: str) -> None:
     """Part 2: DD vs Ensemble Action with one dataset's committed checkpoints, then its Table I rows."""
     from jaxplan.planners.build import load_models, planner_from_models
@@ -159,13 +171,8 @@ def trained_table(batch: int, steps: int, dataset_name: str) -> None:
     print(f"\n== {env_name} {dataset}, {batch} episodes x {steps} steps: committed checkpoints ==")
     print(f"   (DD U-Net dim 32 after {dd_steps:,} training steps, far below the paper's budget: see docs/results.md)")
     print(f"{'planner':36s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
-    rows = [("EA-NLL", f"delta={calibrated:.3g}, 90% calibrated", calibrated)]
-    both = selected is not None and float(selected) == calibrated  # one threshold both ways: one row
-    if both:
-        rows = [("EA-NLL", f"delta={calibrated:.3g}, both rules", calibrated)]
-    elif selected is not None:
-        rows.insert(0, ("EA-NLL", f"delta={float(selected):.3g}, by return", float(selected)))
-    rows.append(("DD", "", 0.0))
+    rows = planner_rows(calibrated, selected)
+    both = selected is not None and float(selected) == calibrated  # one EA row for the two rules
     runs = {}
     for name, note, dl in rows:
         method = "dd" if name == "DD" else "ensemble_action"

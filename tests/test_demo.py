@@ -22,6 +22,14 @@ def test_demo_offers_the_datasets_with_thresholds():
     assert all("episodes (" in line and "git " in line for line in lines)
 
 
+def test_demo_planner_rows_one_ea_row_when_the_thresholds_agree():
+    assert [r[2] for r in demo.planner_rows(0.02, 0.01)] == [0.01, 0.02, 0.0]
+    assert [r[2] for r in demo.planner_rows(0.01, 0.01)] == [0.01, 0.0]
+    assert "both rules" in demo.planner_rows(0.01, 0.01)[0][1]
+    assert [r[2] for r in demo.planner_rows(0.05, None)] == [0.05, 0.0]
+    assert [r[0] for r in demo.planner_rows(0.02, 0.01)] == ["EA-NLL", "EA-NLL", "DD"]
+
+
 def test_demo_rejects_an_unknown_dataset(monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["demo.py", "--dataset", "walker2d-nope"])
     with pytest.raises(SystemExit):
