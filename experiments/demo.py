@@ -172,7 +172,7 @@ def trained_table(batch: int, steps: int, dataset_name: str) -> None:
     print(f"   (DD U-Net dim 32 after {dd_steps:,} training steps, far below the paper's budget: see docs/results.md)")
     print(f"{'planner':36s} {'score':>7s} {'length':>7s} {'replans/ep':>10s} {'saved NFE':>9s} {'s/step':>8s} {'compile s':>9s}")
     rows = planner_rows(calibrated, selected)
-    both = selected is not None and float(selected) == calibrated  # one EA row for the two rules
+    both = any("both rules" in note for _, note, _ in rows)  # one EA row for the two rules
     runs = {}
     for name, note, dl in rows:
         method = "dd" if name == "DD" else "ensemble_action"
