@@ -32,8 +32,11 @@ DEADLINE=${DEADLINE:-450}; source tools/device/clock.sh  # left, stage, the whee
 DDS=${DDS:-hopper:.data/hopper-medium-expert.hdf5:jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack}
 n_dd=$(echo $DDS | wc -w); n_jobs=$(( n_dd + 1 ))
 FRAC=${FRAC:-$(python3 -c "print(round(0.9 / $n_jobs, 2))")}  # FRAC=: set it when another script shares the GPU
-# Budget: what is left, minus a minute for the first compile, the last checkpoint and the export.
-TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - 70 ))}
+# Budget: what is left, minus SETUP_S for what --max-seconds does not count (loading and packing the dataset,
+# the --init-from load, the last checkpoint, the export). --max-seconds starts with the training loop, the first
+# compile included. Session 69 (H100, the 1M hopper-ME file) spent about 60 s before the loop: the old 70-s
+# allowance, with a timeout of TRAIN_SECONDS + 60, killed the run in its last checkpoint and lost the export.
+TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - ${SETUP_S:-110} ))}
 [ "$TRAIN_SECONDS" -ge 10 ] || { echo "DEADLINE leaves no training time ($TRAIN_SECONDS s)"; exit 1; }
 echo "$n_dd diffuser(s), ensembles: ${ENSEMBLES:-none}; ${TRAIN_SECONDS} s of training each, memory fraction $FRAC"
 pids=()
@@ -41,12 +44,19 @@ for spec in $DDS; do
   IFS=: read -r e d init dim tag batch <<< "$spec"; n=$(basename "$d" .hdf5)${tag:+_$tag}; dim=${dim:-${DIM:-32}}
   [ -f "$d" ] || { echo "no dataset $d"; continue; }
   INIT=(); [ "$init" != none ] && INIT=(--init-from "$init")
+  [ -d /tmp/dd_$n ] && [ ${#INIT[@]} -gt 0 ] && echo "dd_$n: /tmp/dd_$n is left from an earlier call on this warm machine: the run resumes it and ignores --init-from $init"
   cap=32; [ "${EXPORT_DTYPE:-float32}" = bfloat16 ] && cap=40  # widest U-Net whose export fits 16 MiB
   dest="$OUT"; [ "$dim" -gt $cap ] && { dest=runs/device_models; mkdir -p "$dest"; }  # too big for $OUT
-  ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( TRAIN_SECONDS + 60 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
+  ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( $(left) - 25 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
       --workdir /tmp/dd_$n --dim $dim --batch-size ${batch:-${BATCH:-32}} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
       "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} > /tmp/logs/dd_$n.log 2>&1
-    echo "dd_$n (dim $dim, batch ${batch:-${BATCH:-32}} x ${GRAD_ACCUM:-2}) rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
+    rc=$?
+    echo "dd_$n (dim $dim, batch ${batch:-${BATCH:-32}} x ${GRAD_ACCUM:-2}) rc=$rc at $(( $(date +%s) - START )) s"
+    if [ $rc -ne 0 ] && [ ! -f "$dest/dd_$n.msgpack" ]; then  # killed: export the workdir's last checkpoint instead
+      timeout $(( $(left) + 20 )) python3 -c "import sys; from jaxplan.training import export_diffuser as e; print('rescued', sys.argv[2], e(sys.argv[1], sys.argv[2], param_dtype=sys.argv[3]), 'bytes')" \
+        /tmp/dd_$n "$dest/dd_$n.msgpack" ${EXPORT_DTYPE:-float32} >> /tmp/logs/dd_$n.log 2>&1
+      echo "dd_$n: export of the last checkpoint after rc=$rc: rc=$? at $(( $(date +%s) - START )) s"
+    fi; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
     cp /tmp/dd_$n/log.jsonl /tmp/logs/dd_${n}_log.jsonl 2>/dev/null ) &
   pids+=($!)
 done
