@@ -10,6 +10,8 @@ Usage: python experiments/sweep_delta.py --env hopper --diffuser DD --ensemble E
 The grid's episodes are split over all devices; several hosts: add --coordinator-address
 HOST:PORT --num-processes N --process-id I on each (process 0 writes the files).
 Several runs in one figure: python experiments/sweep_delta.py --plot-from A.json B.json --out fig.png
+(evaluate_grid.py's evaluate.json files too: their reported episodes, Static as a level line; --paper adds the
+paper's hopper medium-expert points)
 """
 
 from __future__ import annotations
@@ -17,7 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import textwrap
 import time
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -58,54 +62,96 @@ def sweep(env_name: str, models, deltas, seeds: int, episodes: int, steps: int, 
     return rows
 
 
-def plot(series: list[tuple[str, list[dict]]], path: str, title: str) -> None:
-    """Return and saved NFE against delta on a symlog x axis; one line per (label, rows) series."""
+# The paper's threshold sweep on hopper medium-expert (METHOD.md section 5): normalized return about 109 at
+# delta 0 and 57 at 0.99; saved NFE 19.6% at 0.01, 98.0% at 0.1, 98.5% at 0.25.
+PAPER_SWEEP = {"return": ((0.0, 109.0), (0.99, 57.0)), "saved_nfe": ((0.01, 0.196), (0.1, 0.980), (0.25, 0.985))}
+
+
+def plot(series: list[tuple[str, list[dict]]], path: str, title: str, statics: Optional[dict[str, float]] = None,
+         paper: bool = False) -> None:
+    """Return and saved NFE against delta on a symlog x axis; one line per (label, rows) series.
+
+    ``statics`` maps a series label to its Static return (a dotted level line); ``paper`` adds the
+    paper's hopper medium-expert sweep points (``PAPER_SWEEP``) in grey.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax1 = plt.subplots(figsize=(6, 3.8))
+    legend = len(series) > 1 or bool(statics) or paper
+    fig, ax1 = plt.subplots(figsize=(6.4, 5.2 if legend else 3.8))
     ax2 = ax1.twinx()
+    positive = [r["delta"] for _, rows in series for r in rows if r["delta"] > 0]
     for i, (label, rows) in enumerate(series):
         rows = sorted(rows, key=lambda r: r["delta"])
         d = np.array([r["delta"] for r in rows])
         suffix = f" ({label})" if label else ""
-        ax1.errorbar(d, [r["return_mean"] for r in rows], yerr=[r["return_se_over_seeds"] for r in rows], marker="o",
-                     capsize=3, color="C0", ls=["-", "--", ":"][i % 3], label="return" + suffix)
-        ax2.plot(d, [100 * r["saved_nfe"] for r in rows], marker="s", color="C1", ls=["-", "--", ":"][i % 3], label="saved NFE" + suffix)
-    ax1.set_xscale("symlog", linthresh=1e-2)
+        ls = ["-", "--", ":"][i % 3]
+        ax1.errorbar(d, [r["return_mean"] for r in rows], yerr=[r.get("return_se_over_seeds", r.get("return_se", 0.0)) for r in rows],
+                     marker="o", capsize=3, color="C0", ls=ls, label="return" + suffix)
+        ax2.plot(d, [100 * r["saved_nfe"] for r in rows], marker="s", color="C1", ls=ls, label="saved NFE" + suffix)
+        if statics and label in statics:
+            ax1.axhline(statics[label], color="C2", ls=ls, lw=1, label="Static's return" + suffix)
+    if paper:
+        ax1.plot(*zip(*PAPER_SWEEP["return"]), "D", color="0.45", ms=6, label="paper: return")
+        ax2.plot([x for x, _ in PAPER_SWEEP["saved_nfe"]], [100 * y for _, y in PAPER_SWEEP["saved_nfe"]], "x", color="0.45",
+                 ms=7, mew=2, label="paper: saved NFE")
+    ax1.set_xscale("symlog", linthresh=min([1e-2, *positive]))
     ax1.set_xlabel("uncertainty threshold delta")
     ax1.set_ylabel("normalized return", color="C0")
     ax2.set_ylabel("saved NFE (%)", color="C1")
     ax2.set_ylim(0, 100)
-    if len(series) > 1:
+    if legend:  # below the axes, where it hides no point
         h1, l1 = ax1.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax1.legend(h1 + h2, l1 + l2, fontsize=6, loc="center right")
-    ax1.set_title(title)
+        ax1.legend(h1 + h2, l1 + l2, fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.16))
+    ax1.set_title(textwrap.fill(title, 80), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
-def plot_files(paths: list[str], out: str, title: str) -> None:
-    """One figure from several sweep_delta.json files (each its own series, labelled by file name)."""
-    series = []
-    for p in paths:
-        with open(p) as f:
-            data = json.load(f)
-        if "rows" not in data:
-            raise SystemExit(f"{p}: not a sweep_delta.json file (no 'rows')")
-        series.append((os.path.splitext(os.path.basename(p))[0], data["rows"]))
-    plot(series, out, title)
+def read_series(path: str) -> tuple[str, list[dict], Optional[float]]:
+    """(label, rows, Static's return or None) from a sweep_delta.json or an evaluate_grid.py evaluate.json file.
+
+    A grid file gives its reported episodes' points, DD as delta 0, and its Static row separately.
+    """
+    with open(path) as f:
+        data = json.load(f)
+    if "grid" in data:
+        points = [g for g in data["grid"] if g.get("delta") is not None and "reported" in g]
+        if not points:
+            raise SystemExit(f"{path}: an evaluate_grid file without reported grid points")
+        rows = [{"delta": float(g["delta"]), **{k: g["reported"][k] for k in ("return_mean", "return_se", "saved_nfe")}}
+                for g in points]
+        static = [g["reported"]["return_mean"] for g in data["grid"] if g.get("delta") is None and "reported" in g]
+        heads = [r["method"][3:].upper() for r in data.get("rows", []) if r.get("method") in ("ea_nll", "ea_mse")]
+        n = points[0]["reported"].get("episodes")
+        label = f"{heads[0] if heads else os.path.basename(os.path.dirname(path))} head" + (f", {n} episodes" if n else "")
+        return label, rows, (static[0] if static else None)
+    if "rows" in data and all("saved_nfe" in r and "delta" in r for r in data["rows"]):
+        return os.path.splitext(os.path.basename(path))[0], data["rows"], None
+    raise SystemExit(f"{path}: neither a sweep_delta.json file ('rows' with delta and saved_nfe) nor an evaluate_grid file ('grid')")
 
 
-def main() -> None:
+def plot_files(paths: list[str], out: str, title: str, paper: bool = False) -> None:
+    """One figure from several sweep_delta.json or evaluate_grid.py files, each its own series."""
+    read = [read_series(p) for p in paths]
+    statics = {label: static for label, _, static in read if static is not None}
+    plot([(label, rows) for label, rows, _ in read], out, title, statics, paper)
+    print(f"drew {len(read)} series into {out}")
+
+
+def main(argv: Optional[list[str]] = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="hopper", choices=envs.names())
     ap.add_argument("--diffuser")
     ap.add_argument("--ensemble")
-    ap.add_argument("--plot-from", nargs="+", metavar="JSON", help="no run: draw these sweep_delta.json files into one --out PNG")
+    ap.add_argument("--plot-from", nargs="+", metavar="JSON",
+                    help="no run: draw these sweep_delta.json or evaluate_grid.py evaluate.json files into one --out PNG")
+    ap.add_argument("--paper", action="store_true", help="with --plot-from: add the paper's hopper medium-expert sweep points")
+    ap.add_argument("--title", help="with --plot-from: the figure's title")
     ap.add_argument("--deltas", type=float, nargs="+", default=[0.0, 0.001, 0.01, 0.05, 0.1, 0.25, 0.5, 0.99])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=10, help="episodes per (delta, seed)")
@@ -114,9 +160,9 @@ def main() -> None:
     add_denoiser_flags(ap)
     add_target_return_flag(ap)
     add_distributed_flags(ap)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.plot_from:
-        plot_files(args.plot_from, args.out, f"{args.env}: return and saved NFE vs delta")
+        plot_files(args.plot_from, args.out, args.title or f"{args.env}: return and saved NFE vs delta", args.paper)
         return
     if not (args.diffuser and args.ensemble):
         ap.error("--diffuser and --ensemble are needed (unless --plot-from)")

@@ -508,3 +508,28 @@ def test_make_target_table_gathers_the_choices_beside_dd_at_0_9_and_checks_its_i
         with pytest.raises(SystemExit):
             mt.main([*bad] if "--out" in bad else [*bad, "--out", str(out)])
         assert match in capsys.readouterr().err
+
+
+def test_sweep_delta_draws_figure_4_from_grid_and_sweep_files(tmp_path, capsys):
+    import json
+
+    import sweep_delta
+
+    def point(ret, saved):
+        return {"return_mean": ret, "return_se": 1.5, "saved_nfe": saved, "episodes": 50}
+    grid = {"grid": [{"delta": 0.0, "reported": point(100.0, 0.0)}, {"delta": 0.001, "reported": point(90.0, 0.95)},
+                     {"delta": 0.01, "reported": point(70.0, 0.97)}, {"delta": None, "reported": point(6.0, 0.98)}],
+            "rows": [{"method": "dd"}, {"method": "ea_mse"}]}
+    (tmp_path / "evaluate.json").write_text(json.dumps(grid))
+    label, rows, static = sweep_delta.read_series(str(tmp_path / "evaluate.json"))
+    assert label == "MSE head, 50 episodes" and static == 6.0  # Static leaves the curve for its own level line
+    assert [r["delta"] for r in rows] == [0.0, 0.001, 0.01] and rows[1]["return_mean"] == 90.0 and rows[2]["saved_nfe"] == 0.97
+    sweep = {"rows": [{"delta": d, "return_mean": 10.0 - d, "return_se_over_seeds": 1.0, "saved_nfe": d / 2} for d in (0.0, 0.1, 0.5)]}
+    (tmp_path / "sweep.json").write_text(json.dumps(sweep))
+    assert sweep_delta.read_series(str(tmp_path / "sweep.json"))[0] == "sweep"
+    out = tmp_path / "fig4.png"
+    sweep_delta.main(["--plot-from", str(tmp_path / "evaluate.json"), str(tmp_path / "sweep.json"), "--paper", "--out", str(out)])
+    assert out.stat().st_size > 10_000 and "drew 2 series" in capsys.readouterr().out
+    (tmp_path / "bad.json").write_text(json.dumps({"rows": [{"members": 2, "return_mean": 1.0}]}))  # an ablation file, say
+    with pytest.raises(SystemExit, match="neither a sweep_delta.json"):
+        sweep_delta.read_series(str(tmp_path / "bad.json"))
