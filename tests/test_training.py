@@ -217,7 +217,10 @@ def test_diffuser_checkpoint_round_trip_is_bit_exact(dd_run, tmp_path):
     assert leaves_equal(params, state.ema_params)
     assert not leaves_equal(state.ema_params, state.params)  # the EMA is active past ema_start
     path = str(tmp_path / "dd.msgpack")
+    with open(path, "wb") as f:
+        f.write(b"a truncated earlier export")  # replaced whole
     assert export_diffuser(workdir, path) == os.path.getsize(path)
+    assert not os.path.exists(path + ".partial")  # written aside, then renamed into place
     config2, params2, normalizer2 = load_diffuser(path)
     assert config2 == TINY_DD and leaves_equal(params2, params)
     assert leaves_equal(dataclasses.asdict(normalizer2), dataclasses.asdict(normalizer))

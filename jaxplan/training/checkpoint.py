@@ -219,8 +219,10 @@ def export_model(path: str, meta: dict[str, Any], params: Any, normalizer: Norma
     data = flax.serialization.msgpack_serialize(payload)
     if jax.process_index() == 0:  # with several processes, one writes
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        with open(path, "wb") as f:
+        tmp = f"{path}.partial"  # written whole, then renamed: a killed export leaves no truncated file at `path`
+        with open(tmp, "wb") as f:
             f.write(data)
+        os.replace(tmp, path)
     return len(data)
 
 

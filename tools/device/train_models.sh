@@ -47,13 +47,13 @@ for spec in $DDS; do
   [ -d /tmp/dd_$n ] && [ ${#INIT[@]} -gt 0 ] && echo "dd_$n: /tmp/dd_$n is left from an earlier call on this warm machine: the run resumes it and ignores --init-from $init"
   cap=32; [ "${EXPORT_DTYPE:-float32}" = bfloat16 ] && cap=40  # widest U-Net whose export fits 16 MiB
   dest="$OUT"; [ "$dim" -gt $cap ] && { dest=runs/device_models; mkdir -p "$dest"; }  # too big for $OUT
-  ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( $(left) - 25 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
+  ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( $(left) > 35 ? $(left) - 25 : 10 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
       --workdir /tmp/dd_$n --dim $dim --batch-size ${batch:-${BATCH:-32}} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
       "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} > /tmp/logs/dd_$n.log 2>&1
     rc=$?
     echo "dd_$n (dim $dim, batch ${batch:-${BATCH:-32}} x ${GRAD_ACCUM:-2}) rc=$rc at $(( $(date +%s) - START )) s"
     if [ $rc -ne 0 ] && [ ! -f "$dest/dd_$n.msgpack" ]; then  # killed: export the workdir's last checkpoint instead
-      timeout $(( $(left) + 20 )) python3 -c "import sys; from jaxplan.training import export_diffuser as e; print('rescued', sys.argv[2], e(sys.argv[1], sys.argv[2], param_dtype=sys.argv[3]), 'bytes')" \
+      timeout $(( $(left) > 0 ? $(left) + 20 : 20 )) python3 -c "import sys; from jaxplan.training import export_diffuser as e; print('rescued', sys.argv[2], e(sys.argv[1], sys.argv[2], param_dtype=sys.argv[3]), 'bytes')" \
         /tmp/dd_$n "$dest/dd_$n.msgpack" ${EXPORT_DTYPE:-float32} >> /tmp/logs/dd_$n.log 2>&1
       echo "dd_$n: export of the last checkpoint after rc=$rc: rc=$? at $(( $(date +%s) - START )) s"
     fi; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
