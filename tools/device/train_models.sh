@@ -18,6 +18,8 @@
 # into ~24 MiB (gzip, no infos or next_observations).
 # EXPORT_DTYPE=bfloat16: exports store the params in bfloat16 (half the bytes; a dim-40 U-Net then fits $OUT).
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
+# DD_ARGS: more train_diffuser.py flags for every diffuser (e.g. "--checkpoint-every 5000"; the tests pass "--tiny ...").
+# SETUP_S (default 110): seconds of DEADLINE kept outside --max-seconds; TRAIN_SECONDS sets --max-seconds outright.
 # DTYPE: the diffusers' compute dtype (default float32; bfloat16 trained the paper-size U-Net 2.3x faster
 # at batch 32 on the H100 in session 13 with the loss within 2% after 80 steps, docs/benchmarks.md).
 # To train committed diffusers on: `bash tools/device/prep_diffusers.sh <dataset> <dataset>` (slims the tree to the
@@ -49,7 +51,7 @@ for spec in $DDS; do
   dest="$OUT"; [ "$dim" -gt $cap ] && { dest=runs/device_models; mkdir -p "$dest"; }  # too big for $OUT
   ( XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( $(left) > 35 ? $(left) - 25 : 10 )) python3 experiments/train_diffuser.py --dataset "$d" --env "$e" \
       --workdir /tmp/dd_$n --dim $dim --batch-size ${batch:-${BATCH:-32}} --grad-accum ${GRAD_ACCUM:-2} --compute-dtype ${DTYPE:-float32} --max-seconds $TRAIN_SECONDS \
-      "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} > /tmp/logs/dd_$n.log 2>&1
+      "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} ${DD_ARGS:-} > /tmp/logs/dd_$n.log 2>&1
     rc=$?
     echo "dd_$n (dim $dim, batch ${batch:-${BATCH:-32}} x ${GRAD_ACCUM:-2}) rc=$rc at $(( $(date +%s) - START )) s"
     if [ $rc -ne 0 ] && [ ! -f "$dest/dd_$n.msgpack" ]; then  # killed: export the workdir's last checkpoint instead
