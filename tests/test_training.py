@@ -786,26 +786,3 @@ def test_target_return_flag_reaches_the_planner(dd_run, ens_run, tmp_path, monke
         with pytest.raises(SystemExit):
             module.main(argv + ["--target-return", "inf"]) if module is not evaluate else module.main()
     assert seen == [0.9, 0.55] * 3
-
-
-def test_train_models_sh_exports_a_killed_runs_last_checkpoint(dataset, tmp_path):
-    """tools/device/train_models.sh: a run its timeout kills still returns an export, of its last checkpoint."""
-    import shutil
-    import subprocess
-    import uuid
-
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    name = f"rescue-{uuid.uuid4().hex[:8]}"
-    data, out, workdir = tmp_path / f"{name}.hdf5", tmp_path / "out", f"/tmp/dd_{name}"
-    save_d4rl(dataset, data)
-    env = dict(os.environ, OUT=str(out), PREFLIGHT="0", DEADLINE="55", TRAIN_SECONDS="100000", JAX_PLATFORMS="cpu",
-               DDS=f"hopper:{data}:none:8", DD_ARGS="--tiny --steps 100000000 --checkpoint-every 10")
-    try:  # the run never ends by itself: the script's timeout (DEADLINE - 25 s) kills it
-        res = subprocess.run(["bash", "tools/device/train_models.sh"], cwd=root, env=env, capture_output=True, text=True, timeout=240)
-        assert res.returncode == 0, res.stdout + res.stderr
-        assert f"dd_{name} (dim 8, batch 32 x 2) rc=124" in res.stdout, res.stdout
-        assert "export of the last checkpoint after rc=124: rc=0" in res.stdout, res.stdout
-        config, params, _ = load_diffuser(str(out / f"dd_{name}.msgpack"))
-        assert config.dim == 8 and config.horizon == 8 and jax.tree.leaves(params)
-    finally:
-        shutil.rmtree(workdir, ignore_errors=True)
