@@ -126,9 +126,9 @@ def read_series(path: str) -> tuple[str, list[dict], Optional[float]]:
         rows = [{"delta": float(g["delta"]), **{k: g["reported"][k] for k in ("return_mean", "return_se", "saved_nfe")}}
                 for g in points]
         static = [g["reported"]["return_mean"] for g in data["grid"] if g.get("delta") is None and "reported" in g]
-        heads = [r["method"][3:].upper() for r in data.get("rows", []) if r.get("method") in ("ea_nll", "ea_mse")]
+        head = data.get("meta", {}).get("ensemble_head") or os.path.basename(os.path.dirname(path))
         n = points[0]["reported"].get("episodes")
-        label = f"{heads[0] if heads else os.path.basename(os.path.dirname(path))} head" + (f", {n} episodes" if n else "")
+        label = f"{head.upper()} head" + (f", {n} episodes" if n else "")
         return label, rows, (static[0] if static else None)
     if "rows" in data and all("saved_nfe" in r and "delta" in r for r in data["rows"]):
         return os.path.splitext(os.path.basename(path))[0], data["rows"], None

@@ -519,7 +519,7 @@ def test_sweep_delta_draws_figure_4_from_grid_and_sweep_files(tmp_path, capsys):
         return {"return_mean": ret, "return_se": 1.5, "saved_nfe": saved, "episodes": 50}
     grid = {"grid": [{"delta": 0.0, "reported": point(100.0, 0.0)}, {"delta": 0.001, "reported": point(90.0, 0.95)},
                      {"delta": 0.01, "reported": point(70.0, 0.97)}, {"delta": None, "reported": point(6.0, 0.98)}],
-            "rows": [{"method": "dd"}, {"method": "ea_mse"}]}
+            "meta": {"ensemble_head": "mse"}}
     (tmp_path / "evaluate.json").write_text(json.dumps(grid))
     label, rows, static = sweep_delta.read_series(str(tmp_path / "evaluate.json"))
     assert label == "MSE head, 50 episodes" and static == 6.0  # Static leaves the curve for its own level line
