@@ -19,6 +19,8 @@
 # EXPORT_DTYPE=bfloat16: exports store the params in bfloat16 (half the bytes; a dim-40 U-Net then fits $OUT).
 # BATCH / GRAD_ACCUM: the diffusers' micro-batch and accumulation (default 32 x 2, the reference's).
 # DD_ARGS: more train_diffuser.py flags for every diffuser (e.g. "--checkpoint-every 5000"; the tests pass "--tiny ...").
+# ENS_ARGS: the same for every ensemble; ENS_SETUP_S (default 60): seconds an ensemble run may take beyond its --max-seconds
+# (loading, the export) before its timeout kills it; a killed run's last checkpoint is exported, as for the diffusers.
 # SETUP_S (default 110): seconds of DEADLINE kept outside --max-seconds; TRAIN_SECONDS sets --max-seconds outright.
 # DTYPE: the diffusers' compute dtype (default float32; bfloat16 trained the paper-size U-Net 2.3x faster
 # at batch 32 on the H100 in session 13 with the loss within 2% after 80 steps, docs/benchmarks.md).
@@ -68,9 +70,14 @@ done
     IFS=: read -r e h d <<< "$spec"; n=ens_$(basename "$d" .hdf5)_${h}
     t=$(( ${ENS_SECONDS:-60} )); [ $(( $(left) - 40 )) -lt $t ] && t=$(( $(left) - 40 ))
     [ $t -lt 10 ] && { echo "$n skipped (no time)"; continue; }
-    XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( t + 60 )) python3 experiments/train_ensemble.py --dataset "$d" --env "$e" \
-      --head "$h" --max-seconds $t --workdir /tmp/$n --no-progress --export "/tmp/ens_out/$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} > /tmp/logs/$n.log 2>&1
-    echo "$n rc=$? at $(( $(date +%s) - START )) s"; grep -v warp /tmp/logs/$n.log | tail -2; cp /tmp/$n/log.jsonl /tmp/logs/$n.jsonl 2>/dev/null
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( t + ${ENS_SETUP_S:-60} )) python3 experiments/train_ensemble.py --dataset "$d" --env "$e" \
+      --head "$h" --max-seconds $t --workdir /tmp/$n --no-progress --export "/tmp/ens_out/$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} ${ENS_ARGS:-} > /tmp/logs/$n.log 2>&1
+    rc=$?; echo "$n rc=$rc at $(( $(date +%s) - START )) s"
+    if [ $rc -ne 0 ] && [ ! -f "/tmp/ens_out/$n.msgpack" ]; then  # killed: export the workdir's last checkpoint, as for the diffusers
+      timeout $(( $(left) > 0 ? $(left) + 20 : 20 )) python3 -c "import sys; from jaxplan.training import export_ensemble as e; print('rescued', sys.argv[2], e(sys.argv[1], sys.argv[2], param_dtype=sys.argv[3]), 'bytes')" \
+        /tmp/$n "/tmp/ens_out/$n.msgpack" ${EXPORT_DTYPE:-float32} >> /tmp/logs/$n.log 2>&1
+      echo "$n: export of the last checkpoint after rc=$rc: rc=$? at $(( $(date +%s) - START )) s"
+    fi; grep -v warp /tmp/logs/$n.log | tail -2; cp /tmp/$n/log.jsonl /tmp/logs/$n.jsonl 2>/dev/null
   done
 ) &
 pids+=($!)
