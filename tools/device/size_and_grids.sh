@@ -9,6 +9,9 @@
 # $OUT: summary.md (every grid's and evaluation's table), results.tar (their JSON, plots and logs).
 # Env: GRIDS, PAR (grid queues, default 1), DEADLINE, SIZES, SIZE_ENV, SIZE_DATASET, SIZE_ENS, SIZE_DELTA, SIZE_EPISODES,
 # GRID_ARGS (more evaluate_grid.py flags for every grid, e.g. "--target-return 0.7").
+# RESERVE_S (default 10): seconds of DEADLINE kept after the last grid for the summary and the tar; each grid and
+# evaluation may run to DEADLINE - RESERVE_S (session 70 lost a grid cut at 900 of 1,000 steps under the old 30).
+# Give the device call's timeout DEADLINE + about 15 s for the wheel install before the clock starts.
 set -u
 OUT=${OUT:-/tmp/out}; rm -rf /tmp/summary.md /tmp/grid /tmp/size /tmp/logs  # the first call's, already back
 mkdir -p "$OUT" /tmp/logs /tmp/grid /tmp/size
@@ -35,14 +38,14 @@ for (( q = 0; q < PAR; q++ )); do
       dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack  # carried
       [ -f "$dd" ] || dd=$A/$base/diffuser_dim32.msgpack
       [ -n "$tag" ] && [ "$dd" = $A/$base/diffuser_dim32.msgpack ] && { echo "grid $name: no tagged run dd_$name.msgpack, skipped" | tee -a /tmp/summary.md; continue; }
-      GTAG=$tag grid "$env" "$ds" "$dd" "$A/$base/ensemble_$head.msgpack" $(( DEADLINE - 30 )) ${GRID_ARGS:-}
+      GTAG=$tag grid "$env" "$ds" "$dd" "$A/$base/ensemble_$head.msgpack" $(( DEADLINE - ${RESERVE_S:-10} )) ${GRID_ARGS:-}
     done ) &
   pids+=($!)
 done
 ( for dd in $SIZES; do  # one evaluation per diffuser, one after another
     n=$(basename "$dd" .msgpack); log=/tmp/logs/size_$n.log; t0=$(date +%s)
     [ -f "$dd" ] && [ -f "$SIZE_ENS" ] || { echo "size $n: missing $dd or $SIZE_ENS, skipped" | tee -a /tmp/summary.md; continue; }
-    XLA_PYTHON_CLIENT_MEM_FRACTION=$GFRAC stage $(( DEADLINE - 30 )) python3 experiments/evaluate.py --env "$SIZE_ENV" \
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$GFRAC stage $(( DEADLINE - ${RESERVE_S:-10} )) python3 experiments/evaluate.py --env "$SIZE_ENV" \
       --dataset-name "$SIZE_DATASET" --diffuser "$dd" --ensemble-nll "$SIZE_ENS" --delta-nll ${SIZE_DELTA:-0.05} \
       --methods ${METHODS:-dd ea_nll} --episodes ${SIZE_EPISODES:-20} --no-progress --out /tmp/size/$n > "$log" 2>&1
     rc=$?

@@ -30,7 +30,7 @@ for (( q = 0; q < PAR; q++ )); do
       dd=runs/device_models/dd_$name.msgpack; [ -f "$dd" ] || dd=.data/dd/dd_$name.msgpack
       [ -f "$dd" ] || dd=$A/$name/diffuser_dim32.msgpack  # committed (all six since session 43)
       for head in $heads; do  # one grid per committed ensemble head, one after another
-        grid "$env" "$ds" "$dd" "$A/$name/ensemble_$head.msgpack" $(( DEADLINE - 30 ))
+        grid "$env" "$ds" "$dd" "$A/$name/ensemble_$head.msgpack" $(( DEADLINE - ${RESERVE_S:-10} ))
       done
     done ) &
   pids+=($!)
