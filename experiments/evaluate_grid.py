@@ -3,7 +3,7 @@
   python experiments/evaluate_grid.py --env hopper --dataset-name medium-expert \\
       --diffuser jaxplan/assets/models/hopper-medium-expert/diffuser_dim32.msgpack \\
       --ensemble jaxplan/assets/models/hopper-medium-expert/ensemble_nll.msgpack \\
-      --grid 0.01 0.02 0.05 0.1 0.2 0.5 --validation-episodes 10 --episodes 50 --out DIR
+      --grid 0.01 0.02 0.05 0.1 0.2 0.5 --validation-episodes 30 --episodes 50 --out DIR
 
 DD is Ensemble Action at delta = 0 and Static at delta = inf (both exactly: tests/test_planners.py),
 so one batch holds every method: (0, the grid, inf) x (V validation + R reported episodes), the
@@ -170,7 +170,8 @@ def main(argv=None) -> int:
     ap.add_argument("--diffuser", required=True)
     ap.add_argument("--ensemble", required=True, help="MSE or NLL ensemble (its head names the EA row)")
     ap.add_argument("--grid", type=float, nargs="+", required=True, help="EA thresholds (> 0) to choose from")
-    ap.add_argument("--validation-episodes", type=positive_int, default=10)
+    ap.add_argument("--validation-episodes", type=positive_int, default=30,
+                    help="episodes delta is chosen on (default 30, fixed in session 70 before the next grids: 10 misjudged the knee on hopper medium-expert in session 69); the reported episodes follow them")
     ap.add_argument("--episodes", type=positive_int, default=50, help="reported episodes")
     ap.add_argument("--steps", type=positive_int, default=1000)
     ap.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,6 @@
 # Sourced by the Table I device scripts after clock.sh: grid ENV DS DD ENS CAP [ARGS...] runs
 # experiments/evaluate_grid.py (thresholds GRID_NLL or, for an ensemble file named *mse*, GRID_MSE; V
-# validation and R reported episodes per threshold, default 10 / 50; sampler sizes CHUNKS) cut to
+# validation and R reported episodes per threshold, default 30 / 50 (10 / 50 until session 70); sampler sizes CHUNKS) cut to
 # min(CAP, what is left), with XLA_PYTHON_CLIENT_MEM_FRACTION=GFRAC so that several run side by side on
 # one GPU; its log in /tmp/logs/grid_ENV-DS_HEAD.log, its folder /tmp/grid/ENV-DS_HEAD, its table
 # appended to /tmp/summary.md (every table: ARGS may hold --target-returns, one table per target). GTAG (e.g. the tag of a tagged training run) makes those ENV-DS_GTAG_HEAD.
@@ -14,7 +14,7 @@ grid() {
   local n=$env-$ds${GTAG:+_$GTAG}; local dir=/tmp/grid/${n}_$head log=/tmp/logs/grid_${n}_$head.log
   [ -f "$dd" ] && [ -f "$ens" ] || { echo "grid $env-$ds: missing $dd or $ens, skipped" | tee -a /tmp/summary.md; return 1; }
   XLA_PYTHON_CLIENT_MEM_FRACTION=${GFRAC:-0.2} stage "$cap" python3 experiments/evaluate_grid.py --env "$env" --dataset-name "$ds" \
-    --diffuser "$dd" --ensemble "$ens" --grid $thresholds --validation-episodes ${V:-10} --episodes ${R:-50} \
+    --diffuser "$dd" --ensemble "$ens" --grid $thresholds --validation-episodes ${V:-30} --episodes ${R:-50} \
     --chunk-fractions $CHUNKS --no-progress --out "$dir" "$@" > "$log" 2>&1
   rc=$?
   { echo "### grid $n $head rc=$rc in $(( $(date +%s) - t0 )) s (ended at $(( $(date +%s) - START )) s)"
