@@ -533,3 +533,37 @@ def test_sweep_delta_draws_figure_4_from_grid_and_sweep_files(tmp_path, capsys):
     (tmp_path / "bad.json").write_text(json.dumps({"rows": [{"members": 2, "return_mean": 1.0}]}))  # an ablation file, say
     with pytest.raises(SystemExit, match="neither a sweep_delta.json"):
         sweep_delta.read_series(str(tmp_path / "bad.json"))
+
+
+def test_compare_grids_draws_and_tabulates_grids_side_by_side(tmp_path, capsys):
+    import json
+
+    import compare_grids
+
+    def point(ret, saved):
+        return {"return_mean": ret, "return_se": 1.0, "saved_nfe": saved, "episodes": 50, "mean_episode_length": 900.0}
+
+    def grid(points, chosen):
+        return {"meta": {"device": "CPU", "args": {"env": "walker2d", "dataset_name": "medium-expert"}},
+                "rows": [{"method": "ea_nll", "delta": chosen}],
+                "grid": [{"delta": d, "reported": point(r, s)} for d, r, s in points]}
+    a = grid([(0.0, 80.0, 0.0), (0.1, 70.0, 0.5), (0.2, 20.0, 0.9), (None, 1.0, 0.98)], 0.1)
+    b = grid([(0.0, 70.0, 0.0), (0.1, 72.0, 0.8), (0.2, 66.0, 0.86), (None, 3.0, 0.98)], 0.2)
+    paths = []
+    for name, g in (("a.json", a), ("b.json", b)):
+        (tmp_path / name).write_text(json.dumps(g))
+        paths.append(str(tmp_path / name))
+    assert compare_grids.first_past(a["grid"])["delta"] == 0.2 and compare_grids.first_past(a["grid"], 0.95) is None  # Static excluded
+    out = tmp_path / "cmp.png"
+    assert compare_grids.main([*paths, "--labels", "old", "new", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert out.stat().st_size > 10_000 and "drew 2 grids" in printed
+    assert "| old | 0.2 | 20.0 +- 1.0 | 90.0% | 900 | first >= 85% saved |" in printed  # 60 under its DD
+    assert "| new | 0.2 | 66.0 +- 1.0 | 86.0% | 900 | ea_nll, first >= 85% saved (within 5 of DD) |" in printed
+    assert "| old | inf | 1.0 +- 1.0 | 98.0% | 900 | static |" in printed and "| old | 0 | 80.0 +- 1.0 | 0.0% | 900 | dd |" in printed
+    (tmp_path / "bad.json").write_text(json.dumps({"rows": [{"delta": 0.1, "return_mean": 1.0}]}))  # a sweep file, say
+    with pytest.raises(SystemExit, match="not an evaluate_grid.py"):
+        compare_grids.main([str(tmp_path / "bad.json"), "--out", str(out)])
+    with pytest.raises(SystemExit):
+        compare_grids.main([*paths, "--labels", "one", "--out", str(out)])
+    assert "2 files but 1 labels" in capsys.readouterr().err
