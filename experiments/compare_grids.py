@@ -15,23 +15,25 @@ reported episodes place at or past 85% saved.
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import sys
 from typing import Optional
 
-GOAL_SAVED = 0.85  # issue 6: EA within 5 normalized points of DD at >= 85% saved NFE
-GOAL_POINTS = 5.0
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from choose_target_return import goal, load_grid  # noqa: E402  (one reader and one issue-6 test for the grid scripts)
+
+GOAL_SAVED = 0.85  # issue 6's saved-NFE bar (choose_target_return.goal tests it with the 5-point one)
 
 
 def read_grid(path: str) -> dict:
-    """An evaluate_grid.py file's meta, grid (DD, thresholds, Static) and rows; a clear error for any other file."""
-    with open(path) as f:
-        data = json.load(f)
-    if not isinstance(data, dict) or not isinstance(data.get("grid"), list) or not data["grid"] or "rows" not in data:
-        raise SystemExit(f"{path}: not an evaluate_grid.py evaluate.json file (needs 'grid' and 'rows')")
-    if data["grid"][0].get("delta") not in (0, 0.0):
+    """`load_grid`, as a clear exit for a file that is not an evaluate_grid.py result or whose grid does not start with DD."""
+    try:
+        g = load_grid(path)
+    except (ValueError, KeyError, TypeError) as e:
+        raise SystemExit(str(e) if isinstance(e, ValueError) else f"{path}: not an evaluate_grid.py result ({e!r})")
+    if not g["grid"] or g["grid"][0].get("delta") not in (0, 0.0):
         raise SystemExit(f"{path}: its grid does not start with DD (delta 0)")
-    return {"path": path, "meta": data.get("meta", {}), "grid": data["grid"], "rows": data["rows"]}
+    return g
 
 
 def first_past(grid: list[dict], saved: float = GOAL_SAVED) -> Optional[dict]:
@@ -45,7 +47,7 @@ def table(grids: list[dict], labels: list[str]) -> str:
     lines = ["| grid | delta | return (reported) | saved NFE | episode length | note |", "|---|---|---|---|---|---|"]
     for g, label in zip(grids, labels):
         chosen = {r["method"]: r["delta"] for r in g["rows"] if r["method"].startswith("ea_")}
-        dd = g["grid"][0]["reported"]["return_mean"]
+        dd = g["grid"][0]["reported"]
         past = first_past(g["grid"])
         for p in g["grid"]:
             rep, d = p["reported"], p["delta"]
@@ -55,7 +57,7 @@ def table(grids: list[dict], labels: list[str]) -> str:
             if d is None:
                 notes.append("static")
             if p is past:
-                notes.append("first >= 85% saved" + (" (within 5 of DD)" if rep["return_mean"] >= dd - GOAL_POINTS else ""))
+                notes.append("first >= 85% saved" + (" (within 5 of DD)" if goal(rep, dd)["within_5_of_reference_dd"] else ""))
             lines.append(f"| {label} | {'inf' if d is None else f'{d:g}'} | {rep['return_mean']:.1f} +- {rep['return_se']:.1f} | "
                          f"{rep['saved_nfe']:.1%} | {rep.get('mean_episode_length', float('nan')):.0f} | {', '.join(notes)} |")
     return "\n".join(lines)

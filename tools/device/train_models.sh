@@ -43,6 +43,15 @@ FRAC=${FRAC:-$(python3 -c "print(round(0.9 / $n_jobs, 2))")}  # FRAC=: set it wh
 TRAIN_SECONDS=${TRAIN_SECONDS:-$(( $(left) - ${SETUP_S:-110} ))}
 [ "$TRAIN_SECONDS" -ge 10 ] || { echo "DEADLINE leaves no training time ($TRAIN_SECONDS s)"; exit 1; }
 echo "$n_dd diffuser(s), ensembles: ${ENSEMBLES:-none}; ${TRAIN_SECONDS} s of training each, memory fraction $FRAC"
+# rescue RC KIND WORKDIR EXPORT NAME: after a run that ended with RC != 0 and wrote no EXPORT (its timeout killed it),
+# export the workdir's last checkpoint with jaxplan.training.export_KIND (diffuser | ensemble); NAME's log gets the output.
+rescue() {
+  local rc=$1 kind=$2 workdir=$3 export=$4 name=$5
+  [ "$rc" -ne 0 ] && [ ! -f "$export" ] || return 0
+  timeout $(( $(left) > 0 ? $(left) + 20 : 20 )) python3 -c "import sys; from jaxplan.training import export_$kind as e; print('rescued', sys.argv[2], e(sys.argv[1], sys.argv[2], param_dtype=sys.argv[3]), 'bytes')" \
+    "$workdir" "$export" ${EXPORT_DTYPE:-float32} >> /tmp/logs/$name.log 2>&1
+  echo "$name: export of the last checkpoint after rc=$rc: rc=$? at $(( $(date +%s) - START )) s"
+}
 pids=()
 for spec in $DDS; do
   IFS=: read -r e d init dim tag batch <<< "$spec"; n=$(basename "$d" .hdf5)${tag:+_$tag}; dim=${dim:-${DIM:-32}}
@@ -56,11 +65,7 @@ for spec in $DDS; do
       "${INIT[@]}" --no-progress --export "$dest/dd_$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} ${DD_ARGS:-} > /tmp/logs/dd_$n.log 2>&1
     rc=$?
     echo "dd_$n (dim $dim, batch ${batch:-${BATCH:-32}} x ${GRAD_ACCUM:-2}) rc=$rc at $(( $(date +%s) - START )) s"
-    if [ $rc -ne 0 ] && [ ! -f "$dest/dd_$n.msgpack" ]; then  # killed: export the workdir's last checkpoint instead
-      timeout $(( $(left) > 0 ? $(left) + 20 : 20 )) python3 -c "import sys; from jaxplan.training import export_diffuser as e; print('rescued', sys.argv[2], e(sys.argv[1], sys.argv[2], param_dtype=sys.argv[3]), 'bytes')" \
-        /tmp/dd_$n "$dest/dd_$n.msgpack" ${EXPORT_DTYPE:-float32} >> /tmp/logs/dd_$n.log 2>&1
-      echo "dd_$n: export of the last checkpoint after rc=$rc: rc=$? at $(( $(date +%s) - START )) s"
-    fi; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
+    rescue $rc diffuser /tmp/dd_$n "$dest/dd_$n.msgpack" dd_$n; grep -v warp /tmp/logs/dd_$n.log | tail -2; tail -1 /tmp/dd_$n/log.jsonl
     cp /tmp/dd_$n/log.jsonl /tmp/logs/dd_${n}_log.jsonl 2>/dev/null ) &
   pids+=($!)
 done
@@ -73,11 +78,7 @@ done
     XLA_PYTHON_CLIENT_MEM_FRACTION=$FRAC timeout $(( t + ${ENS_SETUP_S:-60} )) python3 experiments/train_ensemble.py --dataset "$d" --env "$e" \
       --head "$h" --max-seconds $t --workdir /tmp/$n --no-progress --export "/tmp/ens_out/$n.msgpack" --export-dtype ${EXPORT_DTYPE:-float32} ${ENS_ARGS:-} > /tmp/logs/$n.log 2>&1
     rc=$?; echo "$n rc=$rc at $(( $(date +%s) - START )) s"
-    if [ $rc -ne 0 ] && [ ! -f "/tmp/ens_out/$n.msgpack" ]; then  # killed: export the workdir's last checkpoint, as for the diffusers
-      timeout $(( $(left) > 0 ? $(left) + 20 : 20 )) python3 -c "import sys; from jaxplan.training import export_ensemble as e; print('rescued', sys.argv[2], e(sys.argv[1], sys.argv[2], param_dtype=sys.argv[3]), 'bytes')" \
-        /tmp/$n "/tmp/ens_out/$n.msgpack" ${EXPORT_DTYPE:-float32} >> /tmp/logs/$n.log 2>&1
-      echo "$n: export of the last checkpoint after rc=$rc: rc=$? at $(( $(date +%s) - START )) s"
-    fi; grep -v warp /tmp/logs/$n.log | tail -2; cp /tmp/$n/log.jsonl /tmp/logs/$n.jsonl 2>/dev/null
+    rescue $rc ensemble /tmp/$n "/tmp/ens_out/$n.msgpack" $n; grep -v warp /tmp/logs/$n.log | tail -2; cp /tmp/$n/log.jsonl /tmp/logs/$n.jsonl 2>/dev/null
   done
 ) &
 pids+=($!)
